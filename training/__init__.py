@@ -1,0 +1,1 @@
+"""patchpose training: PyTorch, rendering and data synthesis. Imports ``service``; never the reverse."""

@@ -1,0 +1,1 @@
+"""Holistic baseline networks for the occlusion benchmark."""
