@@ -13,7 +13,6 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "train": ("training.train", "main", "train one object's patch-heatmap network"),
     "export": ("training.export", "main", "export a checkpoint to ONNX with metadata"),
     "eval": ("training.evaluate", "main", "evaluate models on a BOP split (results.csv, metrics.json)"),
-    "bench": ("bench.run", "main", "run the benchmarks"),
 }
 
 

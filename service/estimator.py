@@ -1,0 +1,275 @@
+"""PoseEstimator: image -> regions -> patches -> heatmaps -> poses (the paper's sections 4.2 and 4.3).
+
+The network is any :data:`Predict` callable (``OnnxModel.predict``, a batcher, a test oracle).
+
+``estimate`` runs detection unless a region is given, then for each region: samples
+``num_patches`` lattice centres inside it (:mod:`service.sampling`), cuts and normalises the
+patches (:mod:`service.patches`), calls ``predict`` once, aggregates the translated heatmaps
+(:mod:`service.heatmaps`, rule ``EstimatorConfig.aggregation``), takes the refined per-corner peaks
+and solves PnP + RANSAC + refinement (:mod:`service.pnp`). A region whose PnP fails yields no pose.
+
+**Pose score** (``PoseResult.score`` in ``[0, 1]``): the mean over the 8 corners of
+``min(1, m_k / m_ideal)`` where ``m_k`` is the mass of the aggregated (mean) heatmap of corner ``k``
+in the ``(2r+1)^2`` window around its peak, ``r = ceil(2 sigma_px / scale_px)`` cells, and
+``m_ideal`` the mass a single training target (unit-mass Gaussian of std ``sigma_px``) has in that
+window. It is 1 when every patch puts the same Gaussian at the same place, falls with the fraction
+of patches that disagree or predict uniform maps (about ``(2r+1)^2 / (h w)`` for all-uniform maps),
+so it rises with agreement between patches.
+
+**Detection** (:meth:`PoseEstimator.detect`): the sliding window of ``detect_stride_px`` over the
+whole frame goes through ``predict`` in chunks of ``max_patches_per_call``; the corner-summed
+heatmaps accumulate into a full-frame canvas and :mod:`service.detection` turns them into region
+centres (normalised score: 1 where patches carry no evidence, see that module).
+
+**Timings** (ms, accumulated over one call): ``infer_ms`` cutting + normalising patches and the
+``predict`` calls (detection's included); ``detect_ms`` the rest of detection (accumulation, score
+map, components); ``accumulate_ms`` the pose stage's aggregation, peaks and score; ``pnp_ms`` PnP.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.detection import DetectionConfig, coverage_map, detect_centres
+from service.geometry import R_to_quat_wxyz
+from service.grid import Canvas, HeatmapGrid
+from service.heatmaps import (
+    accumulate_sum,
+    find_peaks,
+    gaussian_window_mass,
+    get_aggregation,
+    peak_mass,
+)
+from service.metadata import ModelMetadata
+from service.patches import extract_patches, normalise
+from service.pnp import PnPConfig, PnPError, solve_pnp
+from service.sampling import random_centres, sliding_window_centres
+
+Predict = Callable[[NDArray[np.float32]], NDArray[np.float32]]
+"""Normalised patches ``(N, 3, P, P)`` float32 -> heatmaps ``(N, 8, H, W)`` float32."""
+
+
+class PredictOutputError(ValueError):
+    """``predict`` returned heatmaps of the wrong shape or with non-finite values."""
+
+
+@dataclass(frozen=True)
+class Region:
+    """An image region in pixels: top-left corner ``(x, y)`` and size ``w x h``."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detected object: the square region (side ``meta.region_size_px``) centred on it, its centre and score."""
+
+    region: Region
+    centre_xy: tuple[float, float]
+    score: float
+
+
+@dataclass(frozen=True)
+class PoseResult:
+    """One object pose: ``R_m2c`` (3, 3), ``t_m2c`` (3,) mm, the 8 peaks ``corners_2d`` (8, 2) px used for PnP."""
+
+    R_m2c: NDArray[np.float64]
+    t_m2c: NDArray[np.float64]
+    corners_2d: NDArray[np.float64]
+    score: float
+    inliers: int
+    region: Region
+
+    @property
+    def quat_wxyz(self) -> NDArray[np.float64]:
+        """Rotation as a unit quaternion ``(w, x, y, z)``, ``w >= 0``."""
+        return R_to_quat_wxyz(self.R_m2c)
+
+
+@dataclass
+class Timings:
+    """Milliseconds per stage, accumulated over a call (see the module docstring)."""
+
+    detect_ms: float = 0.0
+    infer_ms: float = 0.0
+    accumulate_ms: float = 0.0
+    pnp_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Run-time knobs of the estimator (nothing about the model: that is in its metadata).
+
+    Attributes:
+        num_patches: patches sampled per region.
+        detect_stride_px: sliding-window stride for detection (a multiple of the heatmap scale).
+        detect_threshold: on the smoothed normalised detection score (1 = no evidence).
+        detect_sigma_cells: Gaussian smoothing of the detection score, in heatmap cells.
+        max_instances: regions (and so poses) per image at most.
+        aggregation: name of a registered aggregation rule (``service.heatmaps.AGGREGATION_RULES``).
+        max_patches_per_call: largest batch handed to ``predict`` during detection.
+        pnp: PnP / RANSAC settings.
+    """
+
+    num_patches: int = 64
+    detect_stride_px: int = 16
+    detect_threshold: float = 1.08
+    detect_sigma_cells: float = 2.0
+    max_instances: int = 1
+    aggregation: str = "mean"
+    max_patches_per_call: int = 256
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+
+
+class PoseEstimator:
+    """Pose estimation for one object's network (``meta`` describes it, ``predict`` runs it)."""
+
+    def __init__(self, meta: ModelMetadata, predict: Predict, config: EstimatorConfig = EstimatorConfig()) -> None:
+        if config.num_patches <= 0 or config.max_patches_per_call <= 0 or config.max_instances < 0:
+            raise ValueError(f"invalid estimator config {config}")
+        self.meta = meta
+        self.predict = predict
+        self.config = config
+        self.grid = HeatmapGrid(meta.heatmap_height, meta.heatmap_width, meta.heatmap_scale_px)
+        if config.detect_stride_px <= 0 or config.detect_stride_px % self.grid.scale_px:
+            raise ValueError(
+                f"detect_stride_px {config.detect_stride_px} is not a multiple of the heatmap scale "
+                f"{self.grid.scale_px}px"
+            )
+        self._aggregate = get_aggregation(config.aggregation)
+        s = meta.heatmap_scale_px
+        self._score_radius = math.ceil(2.0 * meta.sigma_px / s)
+        self._ideal_mass = gaussian_window_mass(
+            meta.sigma_px / s, self._score_radius, max(meta.heatmap_height, meta.heatmap_width)
+        )
+
+    def _heatmaps(self, image_rgb: NDArray[np.uint8], centres: NDArray[np.int64]) -> NDArray[np.float32]:
+        m = self.meta
+        x = normalise(extract_patches(image_rgb, centres, m.patch_size), m.mean, m.std)
+        out = np.asarray(self.predict(x))
+        want = (len(centres), m.num_corners, m.heatmap_height, m.heatmap_width)
+        if out.shape != want:
+            raise PredictOutputError(f"predict returned heatmaps of shape {out.shape}, expected {want}")
+        return out
+
+    def detect(
+        self, image_rgb: NDArray[np.uint8], max_instances: int | None = None, timings: Timings | None = None
+    ) -> list[Detection]:
+        """Detections in ``image_rgb`` (H, W, 3) uint8, best first, at most ``max_instances``."""
+        _check_image(image_rgb)
+        t = timings if timings is not None else Timings()
+        t0 = time.perf_counter()
+        infer = 0.0
+        m = self.meta
+        H, W = image_rgb.shape[:2]
+        centres = sliding_window_centres((W, H), self.config.detect_stride_px, self.grid)
+        canvas = Canvas.covering(centres, self.grid)
+        placement = canvas.placement(centres, self.grid)
+        mass = np.zeros(canvas.shape, dtype=np.float32)
+        step = self.config.max_patches_per_call
+        for start in range(0, len(centres), step):
+            ti = time.perf_counter()
+            hm = self._heatmaps(image_rgb, centres[start : start + step])
+            infer += time.perf_counter() - ti
+            corner_sum = hm.sum(axis=1, dtype=np.float32)[:, None]
+            if not np.isfinite(corner_sum).all():
+                raise PredictOutputError("predict returned non-finite heatmaps")
+            mass += accumulate_sum(corner_sum, placement[start : start + step], canvas.shape)[0]
+        cfg = DetectionConfig(
+            box_cells=max(1, round(m.region_size_px / self.grid.scale_px)),
+            threshold=self.config.detect_threshold,
+            sigma_cells=self.config.detect_sigma_cells,
+            max_regions=self.config.max_instances if max_instances is None else max_instances,
+        )
+        coverage = coverage_map(placement, self.grid, canvas.shape)
+        found = detect_centres(mass, coverage, canvas, self.grid, (W, H), cfg, m.num_corners)
+        side = m.region_size_px
+        out = [
+            Detection(
+                region=Region(x=round(d.xy[0] - side / 2), y=round(d.xy[1] - side / 2), w=side, h=side),
+                centre_xy=d.xy,
+                score=d.score,
+            )
+            for d in found
+        ]
+        t.infer_ms += infer * 1e3
+        t.detect_ms += (time.perf_counter() - t0 - infer) * 1e3
+        return out
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+    ) -> tuple[list[PoseResult], Timings]:
+        """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (default: the model's camera).
+
+        Detection picks the regions unless ``region`` is given; ``seed`` makes patch sampling (and
+        RANSAC) reproducible. Regions whose PnP fails are dropped, so the list may be empty.
+        """
+        _check_image(image_rgb)
+        timings = Timings()
+        Km = self.meta.camera.K() if K is None else np.asarray(K, dtype=np.float64).reshape(3, 3)
+        n = self.config.num_patches if num_patches is None else num_patches
+        regions = (
+            [region]
+            if region is not None
+            else [d.region for d in self.detect(image_rgb, max_instances=max_instances, timings=timings)]
+        )
+        rng = np.random.default_rng(seed)
+        H, W = image_rgb.shape[:2]
+        results = []
+        for reg in regions:
+            ti = time.perf_counter()
+            centres = random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng)
+            hm = self._heatmaps(image_rgb, centres)
+            timings.infer_ms += (time.perf_counter() - ti) * 1e3
+
+            ta = time.perf_counter()
+            if not np.isfinite(hm).all():
+                raise PredictOutputError("predict returned non-finite heatmaps")
+            canvas = Canvas.covering(centres, self.grid)
+            agg = self._aggregate(hm, canvas.placement(centres, self.grid), canvas.shape)
+            peaks = find_peaks(agg, canvas)
+            mass = peak_mass(agg, peaks, self._score_radius)
+            score = float(np.clip(mass / self._ideal_mass, 0.0, 1.0).mean())
+            timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
+
+            tp = time.perf_counter()
+            try:
+                pose = solve_pnp(
+                    self.meta.corners_3d(), peaks.xy, Km, self.config.pnp, seed=int(rng.integers(0, 2**31 - 1))
+                )
+            except PnPError:
+                pose = None
+            timings.pnp_ms += (time.perf_counter() - tp) * 1e3
+            if pose is None:
+                continue
+            results.append(
+                PoseResult(
+                    R_m2c=pose.R_m2c,
+                    t_m2c=pose.t_m2c,
+                    corners_2d=peaks.xy,
+                    score=score,
+                    inliers=int(pose.inliers.sum()),
+                    region=reg,
+                )
+            )
+        return results, timings
+
+
+def _check_image(image_rgb: NDArray[np.uint8]) -> None:
+    if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image_rgb.shape} {image_rgb.dtype}")

@@ -1,0 +1,128 @@
+"""Pose from 2D-3D corner correspondences: ``cv2.solvePnPRansac`` then Levenberg-Marquardt refinement.
+
+RANSAC (EPnP on minimal subsets of 5, OpenCV's kernel for more than 4 points) rejects grossly wrong
+corners; the pose is then re-estimated on the inliers and refined with ``cv2.solvePnPRefineLM``.
+Every OpenCV success flag is checked and failures raise a subclass of :class:`PnPError`:
+
+* :class:`NoSolutionError`: RANSAC reports no pose (or no inlier set);
+* :class:`TooFewInliersError`: fewer inliers than ``PnPConfig.min_inliers``;
+* :class:`InvalidPoseError`: a non-finite pose, or a box corner at or behind the camera plane
+  (``z <= PnPConfig.min_depth_mm``);
+* :class:`NonFiniteInputError`: non-finite 2D or 3D points.
+
+No lens distortion (the project's camera model is a pinhole ``K``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from service.geometry import project, transform
+
+
+class PnPError(RuntimeError):
+    """The correspondences do not yield a usable pose."""
+
+
+class NoSolutionError(PnPError):
+    """RANSAC found no pose."""
+
+
+class TooFewInliersError(PnPError):
+    """RANSAC's consensus set is smaller than required."""
+
+
+class InvalidPoseError(PnPError):
+    """The pose is non-finite or puts the object at or behind the camera."""
+
+
+class NonFiniteInputError(PnPError):
+    """The 2D or 3D points contain NaN or infinity."""
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    """RANSAC and validity settings.
+
+    Attributes:
+        reprojection_error_px: RANSAC inlier threshold in pixels (OpenCV's default 8).
+        confidence: RANSAC confidence.
+        iterations: maximum RANSAC iterations.
+        min_inliers: fewest inliers accepted (of the 8 corners).
+        min_depth_mm: every box corner must lie further than this in front of the camera.
+    """
+
+    reprojection_error_px: float = 8.0
+    confidence: float = 0.999
+    iterations: int = 200
+    min_inliers: int = 5
+    min_depth_mm: float = 1.0
+
+
+@dataclass(frozen=True)
+class PnPResult:
+    """A pose from PnP.
+
+    Attributes:
+        R_m2c: ``(3, 3)`` rotation model -> camera.
+        t_m2c: ``(3,)`` translation, mm.
+        inliers: ``(N,)`` bool, the RANSAC consensus set used for refinement.
+        reprojection_error_px: mean reprojection error over the inliers after refinement, px.
+    """
+
+    R_m2c: NDArray[np.float64]
+    t_m2c: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    reprojection_error_px: float
+
+
+def solve_pnp(
+    pts_3d: ArrayLike, pts_2d: ArrayLike, K: ArrayLike, config: PnPConfig = PnPConfig(), seed: int = 0
+) -> PnPResult:
+    """Pose from model points ``(N, 3)`` mm and their image points ``(N, 2)`` px with intrinsics ``K`` (3, 3).
+
+    ``seed`` seeds OpenCV's RNG, which drives RANSAC's sampling, so a call is reproducible.
+    Raises a :class:`PnPError` subclass on failure (see the module docstring); ``ValueError`` on bad shapes.
+    """
+    obj = np.ascontiguousarray(np.asarray(pts_3d, dtype=np.float64).reshape(-1, 3))
+    img = np.ascontiguousarray(np.asarray(pts_2d, dtype=np.float64).reshape(-1, 2))
+    Km = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    if len(obj) != len(img):
+        raise ValueError(f"{len(obj)} 3D points but {len(img)} 2D points")
+    if len(obj) < max(config.min_inliers, 4):
+        raise TooFewInliersError(f"{len(obj)} correspondences, at least {max(config.min_inliers, 4)} needed")
+    if not (np.isfinite(obj).all() and np.isfinite(img).all() and np.isfinite(Km).all()):
+        raise NonFiniteInputError("non-finite points or intrinsics")
+    cv2.setRNGSeed(seed)
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        obj,
+        img,
+        Km,
+        None,
+        iterationsCount=config.iterations,
+        reprojectionError=config.reprojection_error_px,
+        confidence=config.confidence,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
+    if not ok or inl is None or rvec is None or tvec is None:
+        raise NoSolutionError("solvePnPRansac found no pose")
+    idx = np.asarray(inl, dtype=np.int64).reshape(-1)
+    if len(idx) < config.min_inliers:
+        raise TooFewInliersError(f"{len(idx)} inliers of {len(obj)}, at least {config.min_inliers} needed")
+    rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], Km, None, rvec, tvec)
+    rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
+    t = np.asarray(tvec, dtype=np.float64).reshape(3)
+    if not (np.isfinite(rvec).all() and np.isfinite(t).all()):
+        raise InvalidPoseError("refinement produced a non-finite pose")
+    R = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
+    depth = transform(obj, R, t)[:, 2]
+    if np.any(depth <= config.min_depth_mm):
+        raise InvalidPoseError(f"pose puts points at depth {depth.min():.1f} mm (<= {config.min_depth_mm} mm)")
+    err = np.linalg.norm(project(obj[idx], Km, R, t) - img[idx], axis=1)
+    mask = np.zeros(len(obj), dtype=bool)
+    mask[idx] = True
+    return PnPResult(R_m2c=R, t_m2c=t, inliers=mask, reprojection_error_px=float(err.mean()))

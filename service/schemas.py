@@ -1,0 +1,152 @@
+"""Request and response models of the HTTP API, shared by the server and ``service.client``.
+
+Units: pixels for image quantities (origin at the centre of the top-left pixel, ``x`` right, ``y``
+down), millimetres for translations, milliseconds for timings. Poses map model to camera
+coordinates in the OpenCV camera frame: ``X_c = R @ X_m + t_mm``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, JsonValue
+
+from service.geometry import CORNER_ORDER
+from service.metadata import ModelMetadata
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+Matrix3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
+Corners2D = Annotated[list[Vec2], Field(min_length=8, max_length=8)]
+
+CAMERA_EXAMPLE: dict[str, JsonValue] = {"fx": 572.4114, "fy": 573.57043, "cx": 325.2611, "cy": 242.04899}
+REGION_EXAMPLE: dict[str, JsonValue] = {"x": 240, "y": 160, "w": 160, "h": 160}
+
+
+class Camera(BaseModel):
+    """Pinhole intrinsics in pixels (no distortion)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", json_schema_extra={"examples": [CAMERA_EXAMPLE]})
+
+    fx: float = Field(gt=0, description="focal length along x, px")
+    fy: float = Field(gt=0, description="focal length along y, px")
+    cx: float = Field(description="principal point x, px")
+    cy: float = Field(description="principal point y, px")
+
+
+class Region(BaseModel):
+    """An axis-aligned image rectangle: top-left corner ``(x, y)`` and size ``w x h``, px."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", json_schema_extra={"examples": [REGION_EXAMPLE]})
+
+    x: int
+    y: int
+    w: int = Field(gt=0)
+    h: int = Field(gt=0)
+
+
+class PoseOptions(BaseModel):
+    """Optional inputs of ``/pose`` and ``/detect`` (multipart fields or JSON body members)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    objects: list[str] | None = Field(default=None, description="object names; default: every loaded model")
+    camera: Camera | None = Field(default=None, description="intrinsics; default: each model's training camera")
+    region: Region | None = Field(default=None, description="skip detection and estimate in this region")
+    num_patches: int | None = Field(default=None, ge=1, description="patches sampled per region")
+    seed: int | None = Field(default=None, ge=0, lt=2**63, description="seed of the patch sampling")
+    max_instances: int | None = Field(default=None, ge=1, description="instances per object at most")
+
+
+class PoseJSONRequest(PoseOptions):
+    """``/pose`` or ``/detect`` as a JSON body: the image as base64 (standard alphabet) plus the options."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"image_base64": "iVBORw0KGgoAAAANSUhEUgAA...", "objects": ["ape"], "num_patches": 64}]
+        },
+    )
+
+    image_base64: str = Field(min_length=1, description="JPEG or PNG bytes, base64-encoded")
+
+
+class Timings(BaseModel):
+    """Where the time went, ms. Stage times are summed over objects; ``total_ms`` is wall clock."""
+
+    decode_ms: float = 0.0
+    detect_ms: float = 0.0
+    infer_ms: float = 0.0
+    accumulate_ms: float = 0.0
+    pnp_ms: float = 0.0
+    total_ms: float = 0.0
+
+
+class PoseInstance(BaseModel):
+    """One object instance found in the image, with its 6-DoF pose."""
+
+    object: str = Field(description="model name")
+    score: float = Field(description="pose confidence in [0, 1]: agreement of the patches' heatmaps")
+    R: Matrix3 = Field(description="rotation model->camera, row-major 3x3")
+    t_mm: Vec3 = Field(description="translation model->camera, mm")
+    quaternion_wxyz: Vec4 = Field(description="R as a unit quaternion, scalar first, w >= 0")
+    corners_2d: Corners2D = Field(description=f"the 8 box corners found in the image, px; order: {CORNER_ORDER}")
+    region: Region = Field(description="the image region the patches were sampled in")
+    inliers: int = Field(ge=0, le=8, description="PnP RANSAC inliers among the 8 corners")
+
+
+class PoseResponse(BaseModel):
+    """``/pose``: every instance found (possibly none), best first."""
+
+    image_width: int
+    image_height: int
+    instances: list[PoseInstance]
+    timings_ms: Timings
+
+
+class Detection(BaseModel):
+    """A region where an object was detected."""
+
+    object: str
+    region: Region = Field(description="square region centred on the detection")
+    centre_xy: Vec2 = Field(description="detection centre, px")
+    score: float = Field(description="detection score")
+
+
+class DetectResponse(BaseModel):
+    """``/detect``: every detection (possibly none), best first."""
+
+    image_width: int
+    image_height: int
+    detections: list[Detection]
+    timings_ms: Timings
+
+
+class ModelInfo(BaseModel):
+    """A loaded model and the metadata its ONNX file carries."""
+
+    name: str
+    metadata: ModelMetadata
+    has_mesh: bool
+
+
+class ModelsResponse(BaseModel):
+    models: list[ModelInfo]
+
+
+class Health(BaseModel):
+    """``/health/live`` and ``/health/ready`` when healthy (not ready is a 503 error body)."""
+
+    status: Literal["ok"]
+    models: list[str] = Field(default_factory=list, description="models loaded and warmed up")
+
+
+class ErrorBody(BaseModel):
+    """Every error response: a message, a stable code, sometimes details."""
+
+    model_config = ConfigDict(extra="allow")
+
+    error: str
+    code: str

@@ -1,0 +1,133 @@
+"""Prometheus metrics of one app (its own registry, so several apps can live in one process).
+
+* ``patchpose_requests_total{endpoint, method, status}`` and
+  ``patchpose_request_failures_total{endpoint, code}`` (every 4xx/5xx, by error code);
+* ``patchpose_request_duration_seconds{endpoint}``: latency histogram;
+* ``patchpose_stage_duration_seconds{stage}``: decode/detect/infer/accumulate/pnp per request;
+* ``patchpose_batch_patches{model}`` and ``patchpose_batch_requests{model}``: histograms of rows and
+  of requests merged into each network call; ``patchpose_queue_patches{model}``: rows waiting now;
+* ``patchpose_models_ready``: 1 once every model is loaded and warmed up.
+
+Endpoints are labelled by route template (``/pose``), unknown paths as ``unmatched``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+LATENCY_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096)
+REQUEST_BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64)
+STAGES = ("decode", "detect", "infer", "accumulate", "pnp")
+CONTENT_TYPE = CONTENT_TYPE_LATEST
+
+
+@dataclass
+class Metrics:
+    """The app's metric families on their own registry."""
+
+    registry: CollectorRegistry = field(default_factory=CollectorRegistry)
+
+    def __post_init__(self) -> None:
+        r = self.registry
+        self.requests = Counter(
+            "patchpose_requests", "HTTP requests answered", ["endpoint", "method", "status"], registry=r
+        )
+        self.failures = Counter(
+            "patchpose_request_failures", "HTTP requests answered with an error", ["endpoint", "code"], registry=r
+        )
+        self.latency = Histogram(
+            "patchpose_request_duration_seconds",
+            "request latency",
+            ["endpoint"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.stages = Histogram(
+            "patchpose_stage_duration_seconds",
+            "time per pipeline stage and request",
+            ["stage"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.batch_patches = Histogram(
+            "patchpose_batch_patches", "patches per network call", ["model"], buckets=BATCH_BUCKETS, registry=r
+        )
+        self.batch_requests = Histogram(
+            "patchpose_batch_requests",
+            "submissions merged into one network call",
+            ["model"],
+            buckets=REQUEST_BUCKETS,
+            registry=r,
+        )
+        self.queue_patches = Gauge("patchpose_queue_patches", "patches waiting per model", ["model"], registry=r)
+        self.models_ready = Gauge("patchpose_models_ready", "1 when every model is loaded and warm", registry=r)
+
+    def batch_observer(self, model: str) -> Callable[[int, int], None]:
+        """A :data:`service.batching.BatchObserver` recording into the batch histograms of ``model``."""
+        patches, requests = self.batch_patches.labels(model=model), self.batch_requests.labels(model=model)
+
+        def observe(rows: int, submissions: int) -> None:
+            patches.observe(rows)
+            requests.observe(submissions)
+
+        return observe
+
+    def track_queue(self, model: str, queued: Callable[[], float]) -> None:
+        """Report ``queued()`` as the queue depth of ``model`` at every scrape."""
+        self.queue_patches.labels(model=model).set_function(queued)
+
+    def observe_stages(self, timings_ms: dict[str, float]) -> None:
+        for stage in STAGES:
+            if f"{stage}_ms" in timings_ms:
+                self.stages.labels(stage=stage).observe(timings_ms[f"{stage}_ms"] / 1000.0)
+
+    def exposition(self) -> bytes:
+        """The registry in the Prometheus text format."""
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """ASGI middleware counting every HTTP request by route template, status and error code."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        status = 500
+        start = time.perf_counter()
+
+        async def send_wrapper(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            endpoint = route_template(scope)
+            m = self.metrics
+            m.requests.labels(endpoint=endpoint, method=scope.get("method", ""), status=str(status)).inc()
+            m.latency.labels(endpoint=endpoint).observe(time.perf_counter() - start)
+            if status >= 400:
+                state: dict[str, Any] = scope.get("state", {})
+                m.failures.labels(endpoint=endpoint, code=str(state.get("error_code", status))).inc()
+
+
+def route_template(scope: Scope) -> str:
+    """The matched route's path template, ``unmatched`` when no route matched."""
+    route = scope.get("route")
+    path = getattr(route, "path", None)
+    return path if isinstance(path, str) else "unmatched"

@@ -1,0 +1,228 @@
+"""service.app: lifespan and readiness, /models, /health, /metrics, OpenAPI, batching across requests."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import anyio
+import httpx
+import numpy as np
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.client import AsyncPoseClient, RetryPolicy, ServiceUnavailableError
+from service.model import MODEL_FILE, OnnxModel
+from service.schemas import ModelsResponse, PoseResponse
+from tests.onnx_fixture import build_fixture_model
+from tests.service.conftest import LOAD_TIMEOUT_S, make_settings, registry
+
+REGION = (100, 60, 120, 120)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def metric(app: FastAPI, name: str, **labels: str) -> float:
+    value = app.state.metrics.registry.get_sample_value(name, labels)
+    return 0.0 if value is None else float(value)
+
+
+def test_health_models_and_metrics(client: TestClient, app: FastAPI) -> None:
+    assert client.get("/health/live").json() == {"status": "ok", "models": []}
+    ready = client.get("/health/ready")
+    assert ready.status_code == 200
+    assert ready.json() == {"status": "ok", "models": ["ape", "can"]}
+    models = ModelsResponse.model_validate(client.get("/models").json()).models
+    assert [(m.name, m.metadata.obj_id, m.has_mesh) for m in models] == [("ape", 1, True), ("can", 4, False)]
+    assert models[0].metadata.camera.fx == pytest.approx(572.4114)
+    text = client.get("/metrics").text
+    assert "patchpose_models_ready 1.0" in text
+    assert 'patchpose_requests_total{endpoint="/health/ready",method="GET",status="200"}' in text
+    assert 'patchpose_queue_patches{model="ape"} 0.0' in text
+    assert metric(app, "patchpose_models_ready") == 1.0
+
+
+def test_request_metrics_count_requests_failures_stages_and_batches(
+    client: TestClient, app: FastAPI, image_png: bytes
+) -> None:
+    before = metric(app, "patchpose_batch_patches_sum", model="can")
+    r = client.post("/pose", files={"image": ("x.png", image_png, "image/png")}, data={"objects": "can"})
+    assert r.status_code == 200
+    client.post("/pose", files={"image": ("x.png", b"nope", "image/png")})
+    assert metric(app, "patchpose_requests_total", endpoint="/pose", method="POST", status="200") >= 1
+    assert metric(app, "patchpose_request_failures_total", endpoint="/pose", code="not_an_image") >= 1
+    assert metric(app, "patchpose_request_duration_seconds_count", endpoint="/pose") >= 2
+    assert metric(app, "patchpose_stage_duration_seconds_count", stage="infer") >= 1
+    # detection of a 320 x 240 image (300 windows) and 64 pose patches went through the batcher
+    assert metric(app, "patchpose_batch_patches_sum", model="can") - before >= 300 + 64
+
+
+def test_openapi_documents_both_bodies_with_examples(client: TestClient) -> None:
+    spec = client.get("/openapi.json").json()
+    pose = spec["paths"]["/pose"]["post"]
+    content = pose["requestBody"]["content"]
+    assert set(content) == {"multipart/form-data", "application/json"}
+    assert "image" in content["multipart/form-data"]["schema"]["required"]
+    assert content["application/json"]["example"]["objects"] == ["ape"]
+    assert "PoseJSONRequest" in spec["components"]["schemas"]
+    assert "Camera" in spec["components"]["schemas"]
+    assert {"200", "400", "404", "413", "415", "422", "503"} <= set(pose["responses"])
+    assert "overloaded" in pose["responses"]["503"]["content"]["application/json"]["examples"]
+    assert pose["parameters"][0]["name"] == "overlay"
+    assert spec["paths"]["/detect"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    for path in ("/models", "/health/live", "/health/ready", "/metrics"):
+        assert "get" in spec["paths"][path]
+
+
+def test_not_ready_while_models_load(models_dir: Path, monkeypatch: pytest.MonkeyPatch, image_png: bytes) -> None:
+    gate = threading.Event()
+    original = OnnxModel.load
+
+    def slow_load(path: Path, intra_op_threads: int | None = None) -> OnnxModel:
+        assert gate.wait(LOAD_TIMEOUT_S)
+        return original(path, intra_op_threads)
+
+    monkeypatch.setattr(OnnxModel, "load", staticmethod(slow_load))
+    app = create_app(make_settings(models_dir, retry_after_s=3))
+    with TestClient(app) as c:
+        assert c.get("/health/live").status_code == 200
+        r = c.get("/health/ready")
+        assert r.status_code == 503
+        assert r.json()["code"] == "not_ready"
+        assert r.headers["retry-after"] == "3"
+        p = c.post("/pose", files={"image": ("x.png", image_png, "image/png")})
+        assert (p.status_code, p.json()["code"]) == (503, "not_ready")
+        assert c.get("/models").status_code == 503
+        gate.set()
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        assert c.get("/health/ready").status_code == 200
+
+
+@pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate"])
+def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None:
+    build_fixture_model(tmp_path, "ape")
+    if problem == "corrupt":
+        (tmp_path / "bad").mkdir()
+        (tmp_path / "bad" / MODEL_FILE).write_bytes(b"garbage")
+    elif problem == "empty":
+        (tmp_path / "ape" / MODEL_FILE).unlink()
+    else:
+        build_fixture_model(tmp_path / "x", "ape")
+        (tmp_path / "x" / "ape").rename(tmp_path / "ape2")
+    app = create_app(make_settings(tmp_path))
+    with TestClient(app) as c:
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        assert c.get("/health/live").status_code == 200
+        r = c.get("/health/ready")
+        assert r.status_code == 503
+        body = r.json()
+        assert body["code"] == "not_ready"
+        assert {"corrupt": "cannot load", "empty": "no <name>/model.onnx", "duplicate": "also used"}[problem] in body[
+            "error"
+        ]
+        assert "patchpose_models_ready 0.0" in c.get("/metrics").text
+
+
+async def serve(app: FastAPI, body: Any) -> Any:
+    """Run ``body(client)`` against ``app`` with its lifespan, over the ASGI transport with the async SDK."""
+    async with app.router.lifespan_context(app):
+        assert await anyio.to_thread.run_sync(registry(app).wait_loaded, LOAD_TIMEOUT_S)
+        transport = httpx.ASGITransport(app=app)
+        async with AsyncPoseClient("http://patchpose", transport=transport, retry=RetryPolicy(attempts=1)) as client:
+            return await body(client, transport)
+
+
+def test_concurrent_requests_share_batches_and_are_answered_correctly(models_dir: Path, image_png: bytes) -> None:
+    k, n = 8, 16
+    # a batch fires once k requests' patches are queued (or after a minute): every request shares it
+    app = create_app(make_settings(models_dir, max_batch_size=k * n, max_delay_ms=60_000))
+
+    async def body(client: AsyncPoseClient, transport: httpx.ASGITransport) -> list[PoseResponse]:
+        calls = [client.pose(image_png, objects=["ape"], region=REGION, num_patches=n, seed=i) for i in range(k)]
+        return list(await asyncio.gather(*calls))
+
+    together = asyncio.run(serve(app, body))
+    assert metric(app, "patchpose_batch_patches_sum", model="ape") == k * n
+    batches = metric(app, "patchpose_batch_patches_count", model="ape")
+    assert batches < k  # fewer network calls than requests
+    assert metric(app, "patchpose_batch_patches_sum", model="ape") / batches > n
+    assert metric(app, "patchpose_batch_requests_sum", model="ape") == k
+
+    alone_app = create_app(make_settings(models_dir, max_delay_ms=0))
+
+    async def one_by_one(client: AsyncPoseClient, transport: httpx.ASGITransport) -> list[PoseResponse]:
+        return [await client.pose(image_png, objects=["ape"], region=REGION, num_patches=n, seed=i) for i in range(k)]
+
+    alone = asyncio.run(serve(alone_app, one_by_one))
+    for a, b in zip(together, alone, strict=True):
+        assert len(a.instances) == len(b.instances) == 1
+        np.testing.assert_allclose(a.instances[0].corners_2d, b.instances[0].corners_2d, atol=1e-4)
+        np.testing.assert_allclose(a.instances[0].t_mm, b.instances[0].t_mm, rtol=1e-4)
+
+
+def test_full_queue_is_503_with_retry_after(models_dir: Path, image_png: bytes) -> None:
+    n = 16
+    # the first request's patches wait (up to 1.5 s) for a batch that never fills; the queue holds only them
+    app = create_app(
+        make_settings(models_dir, max_batch_size=4 * n, max_delay_ms=1500, max_queue_patches=n, retry_after_s=2)
+    )
+    batcher = None
+
+    async def body(client: AsyncPoseClient, transport: httpx.ASGITransport) -> None:
+        nonlocal batcher
+        batcher = registry(app).models["ape"].batcher
+        first = asyncio.create_task(client.pose(image_png, objects=["ape"], region=REGION, num_patches=n, seed=0))
+        for _ in range(3000):
+            if batcher.queued_patches == n:
+                break
+            await asyncio.sleep(0.005)
+        assert batcher.queued_patches == n
+        async with httpx.AsyncClient(transport=transport, base_url="http://patchpose") as raw:
+            files = {"image": ("x.png", image_png, "image/png")}
+            data = {"objects": "ape", "region": '{"x": 100, "y": 60, "w": 120, "h": 120}', "num_patches": str(n)}
+            r = await raw.post("/pose", files=files, data=data)
+        assert r.status_code == 503
+        assert r.headers["retry-after"] == "2"
+        assert r.json()["code"] == "overloaded"
+        with pytest.raises(ServiceUnavailableError) as info:
+            await client.pose(image_png, objects=["ape"], region=REGION, num_patches=n)
+        assert info.value.status == 503
+        assert info.value.code == "overloaded"
+        assert len((await first).instances) == 1
+
+    asyncio.run(serve(app, body))
+    assert metric(app, "patchpose_request_failures_total", endpoint="/pose", code="overloaded") == 2
+
+
+def test_service_never_imports_torch_or_training() -> None:
+    code = (
+        "import sys\n"
+        "import service.app, service.client, service.server\n"
+        "app = service.app.create_app()\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'training', 'torchvision'))\n"
+        "print(bad)\n"
+        "sys.exit(1 if bad else 0)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_bundled_models_serve_their_samples() -> None:
+    """Every real model under ``models/`` with a ``samples/`` folder answers /pose on its sample images."""
+    samples = sorted(p for p in (REPO / "models").glob("*/samples/*") if p.suffix.lower() in (".png", ".jpg"))
+    if not samples:
+        pytest.skip("no bundled models with samples yet (models/NAME/samples/)")
+    app = create_app(make_settings(REPO / "models"))
+    with TestClient(app) as c:
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        assert c.get("/health/ready").status_code == 200
+        for path in samples[:4]:
+            name = path.parent.parent.name
+            r = c.post("/pose", files={"image": (path.name, path.read_bytes())}, data={"objects": name, "seed": "0"})
+            assert r.status_code == 200, r.text
+            PoseResponse.model_validate(r.json())

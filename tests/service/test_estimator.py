@@ -1,0 +1,262 @@
+"""End-to-end behaviour of PoseEstimator with an oracle network (ideal target heatmaps for a known pose)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from service.estimator import (
+    Detection,
+    EstimatorConfig,
+    PoseEstimator,
+    PoseResult,
+    PredictOutputError,
+    Region,
+)
+from service.geometry import bbox_corners, diameter, project, quat_wxyz_to_R, rotation_angle_deg
+from service.grid import HeatmapGrid
+from service.heatmaps import UnknownAggregationError
+from service.metadata import CameraIntrinsics, ModelMetadata
+from service.patches import extract_patches, normalise
+from service.pnp import PnPConfig
+
+W, H = 640, 480
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+def linemod_meta() -> ModelMetadata:
+    """A LineMOD-like model: 120 x 90 x 80 mm box, 64x64 heatmaps at 4 px per cell, 32 px patches."""
+    corners = bbox_corners((-60.0, -45.0, -40.0), (60.0, 45.0, 40.0))
+    return ModelMetadata(
+        name="box",
+        obj_id=1,
+        architecture="oracle",
+        patch_size=32,
+        mean=MEAN,
+        std=STD,
+        heatmap_height=64,
+        heatmap_width=64,
+        heatmap_scale_px=4,
+        sigma_px=4.0,
+        corners_3d_mm=tuple((float(a), float(b), float(c)) for a, b, c in corners),
+        diameter_mm=diameter(corners),
+        camera=CameraIntrinsics(fx=572.4114, fy=573.57043, cx=325.2611, cy=242.04899, width=W, height=H),
+        region_size_px=160,
+    )
+
+
+def coordinate_image() -> NDArray[np.uint8]:
+    """An image whose pixel values encode their own coordinates, so the oracle can locate a patch."""
+    y, x = np.mgrid[0:H, 0:W]
+    return np.stack([x & 255, y & 255, (x >> 8) + 16 * (y >> 8)], axis=-1).astype(np.uint8)
+
+
+def patch_centres(patches: NDArray[np.float32], meta: ModelMetadata) -> NDArray[np.int64]:
+    """Decode the centre pixel ``(x, y)`` of normalised patches ``(N, 3, P, P)`` of :func:`coordinate_image`."""
+    c = meta.patch_size // 2
+    px = patches[:, :, c, c] * np.asarray(STD, np.float32) + np.asarray(MEAN, np.float32)
+    v = np.rint(px * 255.0).astype(np.int64)
+    return np.stack([v[:, 0] + 256 * (v[:, 2] % 16), v[:, 1] + 256 * (v[:, 2] // 16)], axis=1)
+
+
+def target_heatmaps(centres: NDArray[np.int64], corners_xy: NDArray[np.float64], meta: ModelMetadata) -> NDArray:
+    """Ideal targets ``(N, 8, h, w)``: unit-mass Gaussians (std ``sigma_px``) at each corner's offset."""
+    grid = HeatmapGrid(meta.heatmap_height, meta.heatmap_width, meta.heatmap_scale_px)
+    sigma = meta.sigma_px / meta.heatmap_scale_px
+    n = len(centres)
+    off = corners_xy[None, :, :] - centres[:, None, :].astype(np.float64)  # (N, 8, 2)
+    rc = grid.offset_to_cell(off.reshape(-1, 2)).reshape(n, 8, 2)
+    gr = np.exp(-0.5 * ((np.arange(grid.height)[None, None, :] - rc[:, :, 0:1]) / sigma) ** 2)
+    gc = np.exp(-0.5 * ((np.arange(grid.width)[None, None, :] - rc[:, :, 1:2]) / sigma) ** 2)
+    return (gr[:, :, :, None] * gc[:, :, None, :] / (2.0 * np.pi * sigma**2)).astype(np.float32)
+
+
+class Oracle:
+    """A perfect network for one known pose.
+
+    With ``uniform_fraction=None`` patches centred on the object (the hull of the projected corners)
+    get the ideal targets and all others uniform maps; with a fraction, that fraction of all patches
+    (chosen by a hash of the centre) gets uniform maps and the rest the ideal targets.
+    """
+
+    def __init__(self, meta: ModelMetadata, R: NDArray, t: NDArray, uniform_fraction: float | None = None) -> None:
+        self.meta = meta
+        self.corners_xy = project(meta.corners_3d(), meta.camera.K(), R, t)
+        self.hull = cv2.convexHull(self.corners_xy.astype(np.float32))
+        self.uniform_fraction = uniform_fraction
+        self.calls: list[int] = []
+
+    def on_object(self, centres: NDArray[np.int64]) -> NDArray[np.bool_]:
+        return np.array([cv2.pointPolygonTest(self.hull, (float(x), float(y)), False) >= 0 for x, y in centres])
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        self.calls.append(len(patches))
+        m = self.meta
+        centres = patch_centres(patches, m)
+        out = target_heatmaps(centres, self.corners_xy, m)
+        if self.uniform_fraction is None:
+            informative = self.on_object(centres)
+        else:  # deterministic in the centre, so the same patch always gets the same answer
+            informative = (
+                (centres[:, 0] * 73856093) ^ (centres[:, 1] * 19349663)
+            ) % 1000 >= 1000 * self.uniform_fraction
+        out[~informative] = 1.0 / (m.heatmap_height * m.heatmap_width)
+        return out
+
+
+def uniform_predict(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+    return np.full((len(patches), 8, 64, 64), 1.0 / 4096, dtype=np.float32)
+
+
+@pytest.fixture
+def pose() -> tuple[NDArray, NDArray]:
+    R = quat_wxyz_to_R((0.8, 0.3, -0.4, 0.33))
+    t = np.array([40.0, -25.0, 800.0])
+    return R, t
+
+
+def centred_region(meta: ModelMetadata, R: NDArray, t: NDArray) -> Region:
+    cx, cy = project(np.zeros((1, 3)), meta.camera.K(), R, t)[0]
+    s = meta.region_size_px
+    return Region(x=round(cx - s / 2), y=round(cy - s / 2), w=s, h=s)
+
+
+def assert_pose_close(result: PoseResult, R: NDArray, t: NDArray) -> None:
+    assert rotation_angle_deg(result.R_m2c, R) < 2.0
+    assert np.linalg.norm(result.t_m2c - t) < 0.01 * np.linalg.norm(t)
+
+
+def test_test_helpers_decode_patch_centres() -> None:
+    meta = linemod_meta()
+    centres = np.array([[0, 0], [639, 479], [300, 260], [256, 256]])
+    x = normalise(extract_patches(coordinate_image(), centres, meta.patch_size), MEAN, STD)
+    np.testing.assert_array_equal(patch_centres(x, meta), centres)
+
+
+def test_estimate_with_given_region_recovers_pose(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t)
+    est = PoseEstimator(meta, oracle)
+    region = centred_region(meta, R, t)
+    results, timings = est.estimate(coordinate_image(), region=region, seed=3)
+    assert len(results) == 1
+    res = results[0]
+    assert_pose_close(res, R, t)
+    assert res.region == region
+    assert res.inliers == 8
+    np.testing.assert_allclose(res.corners_2d, oracle.corners_xy, atol=0.4)
+    assert oracle.calls == [64]  # one batch of num_patches, no detection pass
+    assert timings.detect_ms == 0.0
+    np.testing.assert_allclose(quat_wxyz_to_R(res.quat_wxyz), res.R_m2c, atol=1e-9)
+    assert res.quat_wxyz[0] >= 0
+
+
+def test_estimate_with_detection_in_the_loop(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t)
+    est = PoseEstimator(meta, oracle, EstimatorConfig(max_patches_per_call=300))
+    dets = est.detect(coordinate_image())
+    assert len(dets) == 1
+    det = dets[0]
+    assert isinstance(det, Detection)
+    centre = oracle.corners_xy.mean(axis=0)
+    assert np.linalg.norm(np.asarray(det.centre_xy) - centre) < 12.0
+    assert det.score > est.config.detect_threshold
+    assert det.region.w == det.region.h == meta.region_size_px
+    assert abs(det.region.x + det.region.w / 2 - det.centre_xy[0]) <= 0.5
+    assert abs(det.region.y + det.region.h / 2 - det.centre_xy[1]) <= 0.5
+    assert max(oracle.calls) <= 300  # sliding window went through predict in chunks
+
+    oracle.calls.clear()
+    results, timings = est.estimate(coordinate_image(), seed=5)
+    assert len(results) == 1
+    assert_pose_close(results[0], R, t)
+    assert results[0].region == det.region
+    assert sum(oracle.calls) == 1200 + 64  # 40 x 30 windows at 16 px, then one region
+    assert timings.detect_ms > 0.0
+
+
+def test_uniform_network_detects_nothing_and_returns_no_pose() -> None:
+    est = PoseEstimator(linemod_meta(), uniform_predict)
+    assert est.detect(coordinate_image()) == []
+    results, _ = est.estimate(coordinate_image(), seed=0)
+    assert results == []
+
+
+def test_same_seed_same_result(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    est = PoseEstimator(meta, Oracle(meta, R, t, uniform_fraction=0.5), EstimatorConfig(num_patches=32))
+    region = centred_region(meta, R, t)
+    a, _ = est.estimate(coordinate_image(), region=region, seed=11)
+    b, _ = est.estimate(coordinate_image(), region=region, seed=11)
+    assert len(a) == len(b) == 1
+    np.testing.assert_array_equal(a[0].R_m2c, b[0].R_m2c)
+    np.testing.assert_array_equal(a[0].t_m2c, b[0].t_m2c)
+    np.testing.assert_array_equal(a[0].corners_2d, b[0].corners_2d)
+    assert a[0].score == b[0].score
+
+
+def test_pose_score_rises_with_patch_agreement(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    region = centred_region(meta, R, t)
+    scores = []
+    for fraction in (0.75, 0.5, 0.25, 0.0):
+        est = PoseEstimator(meta, Oracle(meta, R, t, uniform_fraction=fraction), EstimatorConfig(num_patches=128))
+        (res,), _ = est.estimate(coordinate_image(), region=region, seed=2)
+        assert_pose_close(res, R, t)
+        scores.append(res.score)
+    assert all(0.0 <= s <= 1.0 for s in scores)
+    assert scores[0] < scores[1] < scores[2] < scores[3]
+    assert scores[-1] > 0.95  # every patch agrees with the ideal target
+    assert 0.15 < scores[0] < 0.4  # a quarter of the patches agree
+
+
+def test_failed_pnp_drops_the_region(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    est = PoseEstimator(meta, Oracle(meta, R, t), EstimatorConfig(pnp=PnPConfig(min_inliers=9)))
+    results, timings = est.estimate(coordinate_image(), region=centred_region(meta, R, t), seed=0)
+    assert results == []
+    assert timings.pnp_ms > 0.0
+
+
+def test_explicit_intrinsics_are_used(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    est = PoseEstimator(meta, Oracle(meta, R, t))
+    K2 = meta.camera.K().copy()
+    K2[0, 0] *= 2.0
+    K2[1, 1] *= 2.0
+    (res,), _ = est.estimate(coordinate_image(), K=K2, region=centred_region(meta, R, t), seed=1)
+    # the same image points seen with a doubled focal length put the object twice as far away
+    assert res.t_m2c[2] == pytest.approx(2.0 * t[2], rel=0.02)
+
+
+def test_wrong_predict_output_is_a_typed_error() -> None:
+    meta = linemod_meta()
+    est = PoseEstimator(meta, lambda x: np.zeros((len(x), 8, 32, 32), np.float32))
+    with pytest.raises(PredictOutputError):
+        est.estimate(coordinate_image(), region=Region(200, 150, 160, 160), seed=0)
+    nan = PoseEstimator(meta, lambda x: np.full((len(x), 8, 64, 64), np.nan, np.float32))
+    with pytest.raises(PredictOutputError):
+        nan.estimate(coordinate_image(), region=Region(200, 150, 160, 160), seed=0)
+    with pytest.raises(PredictOutputError):
+        nan.detect(coordinate_image())
+
+
+def test_invalid_configuration_and_inputs_are_rejected() -> None:
+    meta = linemod_meta()
+    with pytest.raises(UnknownAggregationError):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(aggregation="nope"))
+    with pytest.raises(ValueError, match="multiple"):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(detect_stride_px=6))
+    est = PoseEstimator(meta, uniform_predict)
+    with pytest.raises(ValueError, match="uint8"):
+        est.estimate(np.zeros((H, W), np.uint8))

@@ -1,0 +1,50 @@
+"""service.settings: PATCHPOSE_* environment variables, defaults, consistency."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from service.batching import BatchingConfig
+from service.decode import ImageLimits
+from service.settings import Settings
+
+
+def test_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
+    for key in ("PATCHPOSE_MODELS_DIR", "PATCHPOSE_PORT", "PATCHPOSE_HOST"):
+        monkeypatch.delenv(key, raising=False)
+    s = Settings()
+    assert (s.models_dir, s.host, s.port, s.default_num_patches) == (Path("models"), "127.0.0.1", 8000, 64)
+
+
+def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("PATCHPOSE_MODELS_DIR", str(tmp_path))
+    monkeypatch.setenv("PATCHPOSE_PORT", "9123")
+    monkeypatch.setenv("PATCHPOSE_MAX_BATCH_SIZE", "32")
+    monkeypatch.setenv("PATCHPOSE_MAX_DELAY_MS", "7.5")
+    monkeypatch.setenv("PATCHPOSE_WARMUP_BATCH_SIZES", "[1, 8]")
+    monkeypatch.setenv("PATCHPOSE_INTRA_OP_THREADS", "2")
+    s = Settings()
+    assert (s.models_dir, s.port, s.warmup_batch_sizes, s.intra_op_threads) == (tmp_path, 9123, (1, 8), 2)
+    assert s.batching() == BatchingConfig(max_batch_size=32, max_delay_ms=7.5, max_queue_patches=s.max_queue_patches)
+    assert Settings(port=1).port == 1  # explicit arguments win over the environment
+
+
+def test_image_limits() -> None:
+    assert Settings(max_image_bytes=10, max_image_pixels=20).image_limits() == ImageLimits(10, 20)
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"port": 70000},
+        {"max_batch_size": 0},
+        {"default_num_patches": 100, "max_num_patches": 50},
+        {"intra_op_threads": 0},
+    ],
+)
+def test_invalid_settings(fields: dict[str, int]) -> None:
+    with pytest.raises(ValidationError):
+        Settings(**fields)  # type: ignore[arg-type]

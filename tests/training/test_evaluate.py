@@ -1,0 +1,326 @@
+"""``patchpose eval`` end to end on a tiny BOP split written here, with the fixture network and with oracles."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from service.estimator import PoseResult, Region, Timings
+from service.geometry import K_from_intrinsics, project
+from service.metadata import ModelMetadata
+from tests.onnx_fixture import (
+    BOX_HALF_EXTENTS_MM,
+    FIXTURE_R_m2c,
+    FIXTURE_t_m2c,
+    build_fixture_model,
+    fixture_metadata,
+    write_box_ply,
+)
+from training.bop import EMPTY_BBOX, BopDataset, BopWriter, Frame, FrameAnnotation, ObjectInfo, instance_from_masks
+from training.evaluate import (
+    CURVES_FILE,
+    METRICS_FILE,
+    OCCLUSION_BINS,
+    RESULTS_FILE,
+    RESULTS_HEADER,
+    EvalConfig,
+    EvalModel,
+    EvaluationError,
+    evaluate_frame,
+    evaluate_models,
+    load_models,
+    main,
+    match_poses,
+    model_points,
+)
+
+W, H = 320, 240
+K = K_from_intrinsics(572.4114, 573.57043, 160.0, 120.0)
+OBJ_ID = 1
+SHIFTS_X_MM = (-40.0, -10.0, 15.0, 45.0)
+OCCLUDED_FRACTION = (0.0, 0.0, 0.3, 0.5)  # of the silhouette's width, covered from the right
+SUMMARY_KEYS = {
+    "n_instances",
+    "n_images",
+    "n_poses",
+    "pose_rate",
+    "detection_rate",
+    "proj_2d_5px",
+    "add_adi_10pct",
+    "auc_adds_10cm",
+    "errors",
+    "timing_ms",
+}
+
+
+def box_silhouette(R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.bool_]:
+    meta = fixture_metadata()
+    uv = project(meta.corners_3d(), K, R, t)
+    hull = cv2.convexHull(np.round(uv).astype(np.int32))
+    mask = np.zeros((H, W), np.uint8)
+    cv2.fillConvexPoly(mask, hull, 1)
+    return mask.astype(bool)
+
+
+def write_tiny_bop(root: Path) -> BopDataset:
+    """One scene of 4 frames of the fixture box: a bright silhouette on black, the last two partly occluded."""
+    half = np.asarray(BOX_HALF_EXTENTS_MM)
+    writer = BopWriter(root, "test")
+    info = ObjectInfo(OBJ_ID, float(np.linalg.norm(2 * half)), -half, 2 * half)
+    writer.write_models_info({OBJ_ID: info})
+    write_box_ply(writer.model_path(OBJ_ID), fixture_metadata())
+    annotations = []
+    for im_id, (dx, occ) in enumerate(zip(SHIFTS_X_MM, OCCLUDED_FRACTION, strict=True)):
+        t = FIXTURE_t_m2c + np.array([dx, 0.0, 0.0])
+        mask = box_silhouette(FIXTURE_R_m2c, t)
+        xs = np.nonzero(mask.any(axis=0))[0]
+        visible = mask.copy()
+        if occ > 0:
+            visible[:, int(xs.max() + 1 - occ * len(xs)) :] = False
+        rgb = np.zeros((H, W, 3), np.uint8)
+        rgb[visible] = (230, 200, 170)
+        writer.write_images(0, im_id, rgb, [mask], [visible])
+        inst, n_all, n_vis = instance_from_masks(OBJ_ID, FIXTURE_R_m2c, t, mask, visible)
+        annotations.append(FrameAnnotation(Frame(0, im_id, K, (inst,)), (n_all,), (n_vis,)))
+    writer.write_scene(0, annotations)
+    return BopDataset(root, "test")
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> BopDataset:
+    return write_tiny_bop(tmp_path / "bop")
+
+
+def image_key(image: NDArray[np.uint8]) -> str:
+    return hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest()
+
+
+@dataclass
+class OracleEstimator:
+    """Answers the ground-truth pose (times ``R_offset``) for known images, nothing for ``missing`` ones."""
+
+    dataset: BopDataset
+    missing: set[int] = field(default_factory=set)
+    R_offset: NDArray[np.float64] = field(default_factory=lambda: np.eye(3))
+    calls: list[dict[str, object]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.frames = {image_key(self.dataset.rgb(f)): f for f in self.dataset.frames()}
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+    ) -> tuple[list[PoseResult], Timings]:
+        frame = self.frames[image_key(image_rgb)]
+        self.calls.append({"im_id": frame.im_id, "K": K, "region": region, "seed": seed, "n": num_patches})
+        if frame.im_id in self.missing:
+            return [], Timings(detect_ms=1.0)
+        inst = frame.instances[0]
+        x, y, w, h = inst.bbox_visib
+        reg = region or Region(x, y, w, h)
+        pose = PoseResult(inst.R_m2c @ self.R_offset, inst.t_m2c, np.zeros((8, 2)), 0.9, 8, reg)
+        return [pose], Timings(detect_ms=1.0, infer_ms=2.0, accumulate_ms=0.5, pnp_ms=0.25)
+
+
+def oracle_model(dataset: BopDataset, meta: ModelMetadata | None = None, **kwargs: Any) -> EvalModel:
+    return EvalModel(meta=meta or fixture_metadata(), estimator=OracleEstimator(dataset, **kwargs))
+
+
+def quiet(**kwargs: Any) -> EvalConfig:
+    return EvalConfig(progress=False, **kwargs)
+
+
+def test_written_dataset_has_the_occlusions_asked_for(dataset: BopDataset) -> None:
+    visib = [f.instances[0].visib_fract for f in dataset.frames()]
+    assert visib[:2] == [1.0, 1.0]
+    assert 0.55 < visib[2] < 0.85
+    assert 0.3 < visib[3] < 0.65
+
+
+def test_perfect_poses_score_100_percent(dataset: BopDataset) -> None:
+    ev = evaluate_models(dataset, [oracle_model(dataset)], quiet())
+    for summary in (ev.metrics["objects"]["fixture"]["summary"], ev.metrics["overall"]["summary"]):
+        assert summary["n_instances"] == summary["n_images"] == summary["n_poses"] == 4
+        for key in ("pose_rate", "detection_rate", "proj_2d_5px", "add_adi_10pct", "auc_adds_10cm"):
+            assert summary[key] == pytest.approx(1.0), key
+        assert summary["errors"]["proj_2d_px"]["mean"] == pytest.approx(0.0, abs=1e-6)
+        assert summary["errors"]["add_mm"]["median"] == pytest.approx(0.0, abs=1e-6)
+    assert ev.curves["overall"]["adds"]["accuracy"][1:] == pytest.approx([1.0] * 100)
+
+
+def test_missing_pose_counts_as_failure(dataset: BopDataset) -> None:
+    ev = evaluate_models(dataset, [oracle_model(dataset, missing={2})], quiet())
+    s = ev.metrics["overall"]["summary"]
+    assert (s["n_instances"], s["n_poses"], len(ev.rows)) == (4, 3, 3)
+    for key in ("pose_rate", "detection_rate", "proj_2d_5px", "add_adi_10pct", "auc_adds_10cm"):
+        assert s[key] == pytest.approx(0.75), key
+    assert s["errors"]["add_mm"]["mean"] == pytest.approx(0.0, abs=1e-6)  # over the posed instances
+    missed = next(r for r in ev.results if r.im_id == 2)
+    assert missed.pose is None
+    assert missed.proj_2d_px == missed.add_mm == missed.adi_mm == np.inf
+    assert ev.curves["overall"]["proj_2d"]["accuracy"][-1] == pytest.approx(0.75)
+
+
+def test_occlusion_breakdown_puts_each_instance_in_one_bin(dataset: BopDataset) -> None:
+    ev = evaluate_models(dataset, [oracle_model(dataset, missing={3})], quiet())
+    bins = ev.metrics["objects"]["fixture"]["by_occlusion"]
+    assert list(bins) == [b.name for b in OCCLUSION_BINS]
+    assert sum(b["n_instances"] for b in bins.values()) == 4
+    assert bins["0 %"]["n_instances"] == 2
+    assert bins["0 %"]["proj_2d_5px"] == pytest.approx(1.0)
+    occluded = [name for name, b in bins.items() if name != "0 %" and b["n_instances"]]
+    assert len(occluded) == 2  # visib ~0.7 and ~0.45 fall in two different bins
+    assert bins["80-100 %"]["n_instances"] == 0
+    assert bins["80-100 %"]["proj_2d_5px"] is None
+
+
+@pytest.mark.parametrize(
+    ("visib_fract", "name"),
+    [(1.0, "0 %"), (0.99, "0 %"), (0.989, "0-20 %"), (0.8, "0-20 %"), (0.79, "20-40 %"), (0.6, "20-40 %"),
+     (0.5, "40-60 %"), (0.2, "60-80 %"), (0.19, "80-100 %"), (0.0, "80-100 %")],
+)  # fmt: skip
+def test_occlusion_bins_cover_visibility_without_overlap(visib_fract: float, name: str) -> None:
+    assert [b.name for b in OCCLUSION_BINS if b.contains(visib_fract)] == [name]
+
+
+def test_symmetric_object_is_scored_with_adi(dataset: BopDataset) -> None:
+    # The box centred on its origin maps onto itself under a half turn about z: ADI 0, ADD large.
+    half_turn = np.diag([-1.0, -1.0, 1.0])
+    sym = fixture_metadata(symmetry="discrete")
+    ev_sym = evaluate_models(dataset, [oracle_model(dataset, meta=sym, R_offset=half_turn)], quiet())
+    ev_none = evaluate_models(dataset, [oracle_model(dataset, R_offset=half_turn)], quiet())
+    s_sym, s_none = ev_sym.metrics["overall"]["summary"], ev_none.metrics["overall"]["summary"]
+    assert ev_sym.metrics["objects"]["fixture"]["metric_3d"] == "ADI"
+    assert s_sym["add_adi_10pct"] == pytest.approx(1.0)
+    assert s_sym["errors"]["adi_mm"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    assert s_none["add_adi_10pct"] == pytest.approx(0.0)
+    assert s_none["errors"]["add_mm"]["mean"] > 50.0
+    assert s_sym["auc_adds_10cm"] == s_none["auc_adds_10cm"] == pytest.approx(1.0)  # ADD-S ignores symmetry flags
+
+
+def test_estimator_gets_the_frame_camera_patches_and_reproducible_seeds(dataset: BopDataset) -> None:
+    model = oracle_model(dataset)
+    evaluate_models(dataset, [model], quiet(num_patches=17, seed=5))
+    oracle = model.estimator
+    assert isinstance(oracle, OracleEstimator)
+    first = list(oracle.calls)
+    assert [c["im_id"] for c in first] == [0, 1, 2, 3]
+    assert all(np.array_equal(c["K"], K) and c["n"] == 17 and c["region"] is None for c in first)
+    assert len({c["seed"] for c in first}) == 4
+    evaluate_models(dataset, [model], quiet(num_patches=17, seed=5, limit=2))
+    assert [c["seed"] for c in oracle.calls[4:]] == [c["seed"] for c in first[:2]]
+
+
+def test_gt_region_mode_passes_a_square_region_on_the_visible_box(dataset: BopDataset) -> None:
+    model = oracle_model(dataset)
+    ev = evaluate_models(dataset, [model], quiet(gt_region=True))
+    side = fixture_metadata().region_size_px
+    oracle = model.estimator
+    assert isinstance(oracle, OracleEstimator)
+    for call, frame in zip(oracle.calls, dataset.frames(), strict=True):
+        region = call["region"]
+        assert isinstance(region, Region)
+        assert (region.w, region.h) == (side, side)
+        x, y, w, h = frame.instances[0].bbox_visib
+        assert abs(region.x + side / 2 - (x + w / 2)) <= 0.5
+        assert abs(region.y + side / 2 - (y + h / 2)) <= 0.5
+    assert ev.metrics["overall"]["summary"]["detection_rate"] == pytest.approx(1.0)
+
+
+def test_match_poses_assigns_best_score_first_to_the_closest_instance(dataset: BopDataset) -> None:
+    frame = dataset.frames()[0]
+    a = frame.instances[0]
+    b = type(a)(a.obj_id, a.R_m2c, a.t_m2c + np.array([100.0, 0.0, 0.0]), 1.0, a.bbox_obj, a.bbox_visib)
+    reg = Region(0, 0, 10, 10)
+    near_b = PoseResult(a.R_m2c, b.t_m2c + np.array([1.0, 0.0, 0.0]), np.zeros((8, 2)), 0.9, 8, reg)
+    near_b_too = PoseResult(a.R_m2c, b.t_m2c, np.zeros((8, 2)), 0.5, 8, reg)
+    pts = model_points(dataset.model_path(OBJ_ID), 100)
+    # the better-scoring pose takes b even though the other is closer to it; the other gets a
+    assert match_poses([near_b_too, near_b], [a, b], False, pts) == [near_b_too, near_b]
+    assert match_poses([near_b], [a, b], False, pts) == [None, near_b]
+    assert match_poses([], [a], False, pts) == [None]
+
+
+def test_model_points_are_subsampled_deterministically(tmp_path: Path) -> None:
+    import trimesh
+
+    path = tmp_path / "sphere.ply"
+    trimesh.creation.icosphere(subdivisions=4, radius=50.0).export(str(path))
+    a = model_points(path, 500)
+    assert a.shape == (500, 3)
+    np.testing.assert_array_equal(a, model_points(path, 500))
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 50.0, rtol=1e-4)
+    assert len(model_points(path, 10**6)) == 2562
+
+
+def test_unknown_object_or_model_name_is_an_error(dataset: BopDataset, tmp_path: Path) -> None:
+    with pytest.raises(EvaluationError, match="not in the dataset"):
+        evaluate_models(dataset, [oracle_model(dataset, meta=fixture_metadata(obj_id=7))], quiet())
+    build_fixture_model(tmp_path / "models")
+    with pytest.raises(EvaluationError, match="no model named"):
+        load_models(tmp_path / "models", ["nope"], EvalConfig().estimator)
+    with pytest.raises(EvaluationError, match="no models found"):
+        load_models(tmp_path / "empty", [], EvalConfig().estimator)
+
+
+def test_patchpose_eval_with_the_fixture_network_writes_bop_results(dataset: BopDataset, tmp_path: Path) -> None:
+    build_fixture_model(tmp_path / "models")
+    build_fixture_model(tmp_path / "models", name="other", obj_id=7)  # not in the dataset: left out by --objects
+    out = tmp_path / "out"
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(out)]
+    assert main([*argv, "--objects", "fixture", "--num-patches", "16", "--no-progress"]) == 0
+
+    metrics = json.loads((out / METRICS_FILE).read_text())
+    assert set(metrics["objects"]) == {"fixture"}
+    for part in (metrics["objects"]["fixture"], metrics["overall"]):
+        assert set(part["summary"]) == SUMMARY_KEYS
+        assert set(part["by_occlusion"]) == {b.name for b in OCCLUSION_BINS}
+    summary = metrics["overall"]["summary"]
+    assert summary["n_instances"] == 4
+    assert 0.0 <= summary["proj_2d_5px"] <= summary["pose_rate"] <= 1.0
+
+    with (out / RESULTS_FILE).open() as f:
+        rows = list(csv.reader(f))
+    assert tuple(rows[0]) == RESULTS_HEADER
+    assert len(rows) - 1 == summary["n_poses"]
+    for scene_id, im_id, obj_id, score, R, t, time_s in rows[1:]:
+        assert (int(scene_id), int(obj_id)) == (0, OBJ_ID)
+        assert 0 <= int(im_id) < 4
+        assert 0.0 <= float(score) <= 1.0
+        R_m2c = np.array(R.split(), dtype=float).reshape(3, 3)
+        np.testing.assert_allclose(R_m2c @ R_m2c.T, np.eye(3), atol=1e-6)
+        assert len(t.split()) == 3
+        assert float(time_s) > 0.0
+
+    curves = json.loads((out / CURVES_FILE).read_text())
+    for c in (curves["objects"]["fixture"], curves["overall"]):
+        assert len(c["proj_2d"]["thresholds_px"]) == len(c["proj_2d"]["accuracy"])
+        assert c["add_adi"]["thresholds_diameter"][-1] == pytest.approx(0.5)
+        assert c["adds"]["thresholds_mm"][-1] == pytest.approx(100.0)
+
+
+def test_gt_region_mode_counts_an_invisible_instance_as_failure_without_a_call(dataset: BopDataset) -> None:
+    model = oracle_model(dataset)
+    seen = dataset.frames()[0]
+    hidden = replace(seen.instances[0], visib_fract=0.0, bbox_visib=EMPTY_BBOX)
+    frame = replace(seen, im_id=99, instances=(hidden,))
+    pts = model_points(dataset.model_path(OBJ_ID), 100)
+    results, rows = evaluate_frame(model, frame, np.zeros((H, W, 3), np.uint8), pts, 130.0, quiet(gt_region=True))
+    assert rows == []
+    assert [(r.pose, r.detected, r.proj_2d_px, r.time_s) for r in results] == [(None, False, np.inf, None)]
+    assert isinstance(model.estimator, OracleEstimator)
+    assert model.estimator.calls == []

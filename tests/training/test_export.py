@@ -1,0 +1,87 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from service.metadata import CameraIntrinsics, ModelMetadata
+from service.model import OnnxModel
+from training.bop import BopDataset
+from training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from training.export import CONFIG_FILE, ExportError, export, main, write_samples
+from training.network import PatchHeatmapNet, preset
+from training.train import model_metadata
+
+from .fake_bop import OBJ_ID, SIZE_MM, write_fake_bop
+
+
+def _checkpoint(tmp_path: Path) -> Path:
+    root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=1)
+    ds = BopDataset(root, "train")
+    net_cfg = preset("cpu")
+    torch.manual_seed(0)
+    net = PatchHeatmapNet(net_cfg)
+    cam = CameraIntrinsics(fx=286.0, fy=286.0, cx=160.0, cy=120.0, width=320, height=240)
+    meta = model_metadata("whatever", ds.models_info[OBJ_ID], net_cfg, cam, 96, "obj.ply")
+    ckpt = Checkpoint(
+        model=net.state_dict(), optimizer=None, iteration=7, network=net_cfg,
+        train={"distance_range_mm": [550.0, 650.0]}, meta=meta, mesh_path=str(ds.model_path(OBJ_ID)),
+    )  # fmt: skip
+    path = tmp_path / "run" / "ckpt.pt"
+    save_checkpoint(path, ckpt)
+    return path
+
+
+@pytest.mark.slow
+def test_export_parity_metadata_and_files(tmp_path: Path) -> None:
+    ckpt_path = _checkpoint(tmp_path)
+    out = tmp_path / "models" / "fakebox"
+    assert main(["--checkpoint", str(ckpt_path), "--out", str(out)]) == 0
+    model = OnnxModel.load(out / "model.onnx")
+    meta = model.meta
+    assert meta.name == "fakebox"
+    assert meta.mesh_file == f"obj_{OBJ_ID:06d}.ply"
+    assert model.mesh_path is not None
+    assert model.mesh_path.is_file()
+    assert (meta.heatmap_height, meta.heatmap_width, meta.heatmap_scale_px, meta.patch_size) == (64, 64, 4, 32)
+    np.testing.assert_allclose(np.ptp(meta.corners_3d(), axis=0), SIZE_MM)
+    assert meta.heatmap_units == "probability per cell"
+    raw = onnx.load(str(out / "model.onnx"))
+    assert ModelMetadata.from_props({p.key: p.value for p in raw.metadata_props}) == meta
+    config = json.loads((out / CONFIG_FILE).read_text())
+    assert config["iterations"] == 7
+    assert config["distance_range_mm"] == [550.0, 650.0]
+
+    net = load_checkpoint(ckpt_path).build_network()
+    rng = np.random.default_rng(0)
+    for n in (1, 13):  # the batch axis is dynamic
+        x = rng.standard_normal((n, 3, 32, 32)).astype(np.float32)
+        ours = model.predict(x)
+        with torch.no_grad():
+            ref = net(torch.from_numpy(x)).numpy()
+        assert ours.shape == (n, 8, 64, 64)
+        assert np.abs(ours - ref).max() / np.abs(ref).max() < 1e-4
+
+
+def test_export_rejects_a_name_the_metadata_forbids(tmp_path: Path) -> None:
+    ckpt_path = _checkpoint(tmp_path)
+    with pytest.raises(ExportError, match="cannot name"):
+        export(ckpt_path, tmp_path / "bad name!")
+
+
+def test_samples_copy_images_and_ground_truth(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=3)
+    gt_path = write_samples(tmp_path / "model", OBJ_ID, [(root, "test", 2), (root, "train", 1)])
+    gt = json.loads(gt_path.read_text())
+    assert sorted(gt) == ["bop_test_000000_000000.png", "bop_test_000000_000001.png", "bop_train_000000_000000.png"]
+    ds = BopDataset(root, "test")
+    frame = ds.frames()[1]
+    entry = gt["bop_test_000000_000001.png"]
+    np.testing.assert_allclose(entry["R_m2c"], frame.instances[0].R_m2c)
+    np.testing.assert_allclose(entry["K"], frame.K)
+    assert entry["obj_id"] == OBJ_ID
+    assert (gt_path.parent / "bop_test_000000_000001.png").read_bytes() == ds.rgb_path(frame).read_bytes()
+    with pytest.raises(ExportError, match="only 3"):
+        write_samples(tmp_path / "model", OBJ_ID, [(root, "test", 5)])

@@ -1,0 +1,68 @@
+import csv
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.geometry import K_from_intrinsics, look_at_R_m2c
+from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
+from training.symmetry import ObjectSymmetry, axis_angle_R, compose_pose
+from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main, symmetric_proj_2d_error
+
+from .fake_bop import OBJ_ID, write_fake_bop
+
+
+def _args(root: Path, out: Path, iterations: int) -> list[str]:
+    return [
+        "--dataset", str(root), "--object", str(OBJ_ID), "--out", str(out), "--name", "fakebox",
+        "--iterations", str(iterations), "--batch-size", "8", "--frames-per-batch", "2",
+        "--val-images", "2", "--val-every", "2", "--workers", "0", "--threads", "1", "--no-progress",
+    ]  # fmt: skip
+
+
+def test_lr_schedule_warms_up_then_decays_to_the_floor() -> None:
+    cfg = TrainConfig(iterations=1000, lr=1e-3, warmup_iterations=100, min_lr_fraction=0.1)
+    assert lr_at(0, cfg) == pytest.approx(1e-5)
+    assert lr_at(99, cfg) == pytest.approx(1e-3)
+    assert lr_at(550, cfg) == pytest.approx(0.55e-3)
+    assert lr_at(1000, cfg) == pytest.approx(1e-4)
+    lrs = [lr_at(i, cfg) for i in range(100, 1000)]
+    assert all(a >= b for a, b in itertools.pairwise(lrs))
+
+
+@pytest.mark.slow
+def test_train_writes_checkpoint_logs_and_resumes(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=4, n_test=2)
+    out = tmp_path / "run"
+    assert main(_args(root, out, 3)) == 0
+    ckpt = load_checkpoint(out / CHECKPOINT_FILE)
+    assert ckpt.iteration == 3
+    assert ckpt.meta.name == "fakebox"
+    assert ckpt.meta.obj_id == OBJ_ID
+    assert ckpt.train["train_frames"] == 4
+    rows = list(csv.DictReader((out / TRAIN_LOG).open()))
+    assert rows[-1]["iteration"] == "3"
+    vals = [json.loads(line) for line in (out / VAL_LOG).read_text().splitlines()]
+    assert [v["iteration"] for v in vals] == [2, 3]
+    assert 0.0 <= vals[-1]["proj_2d_5px"] <= 1.0
+    # an existing run is never overwritten silently; --resume continues it
+    assert main(_args(root, out, 5)) == 2
+    assert main([*_args(root, out, 5), "--resume"]) == 0
+    resumed = load_checkpoint(out / CHECKPOINT_FILE)
+    assert resumed.iteration == 5
+    assert any(not np.array_equal(resumed.model[k], ckpt.model[k]) for k in ckpt.model)
+
+
+def test_symmetric_2d_error_ignores_rotation_about_the_axis() -> None:
+    K = K_from_intrinsics(572.0, 572.0, 320.0, 240.0)
+    R = look_at_R_m2c([0.4, -0.6, 0.7])
+    t = np.array([0.0, 0.0, 800.0])
+    pts = np.random.default_rng(0).uniform(-40, 40, (200, 3))
+    sym = ObjectSymmetry.from_models_info([], [{"axis": [0, 0, 1], "offset": [0, 0, 0]}], (0, 0, 0))
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_R([0, 0, 1], np.radians(50))
+    R2, t2 = compose_pose(R, t, T)
+    assert symmetric_proj_2d_error(R2, t2, R, t, pts, K, sym.transforms(72)) < 1e-6
+    assert symmetric_proj_2d_error(R2, t2, R, t, pts, K, ObjectSymmetry.none().transforms()) > 5.0

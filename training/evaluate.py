@@ -1,0 +1,592 @@
+"""``patchpose eval``: run the service's estimator on a BOP split and score it.
+
+For every model ``models/<name>/model.onnx`` a :class:`service.estimator.PoseEstimator` is built on
+:meth:`service.model.OnnxModel.predict`, exactly as the service does, and run on every frame of the split
+that shows the model's object (``meta.obj_id``), with the frame's ``K`` and detection in the loop (or, for
+ablations, the ground-truth region). Errors come from :mod:`training.metrics` with the model points of the
+dataset's ``models/obj_XXXXXX.ply`` (not the ONNX metadata) and the dataset's diameter; the 3D metric is
+ADI for a model whose metadata ``symmetry`` is not ``"none"``, ADD otherwise.
+
+Unit of evaluation: one ground-truth instance. With detection in the loop the estimator is asked for as
+many poses as the frame has instances of the object (one in LineMOD, LM-O, YCB-V) and the poses are
+matched to instances greedily, best score first, each to the free instance with the smallest AD{D|I}
+error; an instance left without a pose is a failure (infinite error) at every threshold.
+
+Outputs in ``OUT_DIR``:
+
+* ``results.csv``: BOP results format, one row per returned pose, ``scene_id,im_id,obj_id,score,R,t,time``
+  with ``R`` as 9 space-separated row-major values, ``t`` as 3 space-separated values in mm and ``time``
+  the wall time in seconds of the estimator call for that object in that image (``-1`` when unknown).
+* ``metrics.json``: per object and overall (pooled over instances), the summary of :func:`summarise` and
+  the same broken down by occlusion (``1 - visib_fract``) bins :data:`OCCLUSION_BINS`. Rates are fractions
+  in [0, 1]; mean / median errors are over the instances that received a pose.
+* ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from service.estimator import EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
+from service.geometry import rotation_angle_deg
+from service.metadata import ModelMetadata
+from service.model import OnnxModel, find_model_files
+from training import metrics
+from training.bop import BopDataset, Frame, GtInstance
+
+RESULTS_FILE = "results.csv"
+METRICS_FILE = "metrics.json"
+CURVES_FILE = "curves.json"
+RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+TIMING_STAGES = ("detect", "infer", "accumulate", "pnp")
+"""Stages of :class:`service.estimator.Timings` reported in ``timing_ms`` (fields ``<stage>_ms``)."""
+
+
+class EvaluationError(RuntimeError):
+    """The models and the dataset cannot be evaluated together (unknown object, missing model, ...)."""
+
+
+@dataclass(frozen=True)
+class OcclusionBin:
+    """Instances with ``min_visib <= visib_fract < max_visib`` (``max_visib == 1`` includes 1), named by the
+    occlusion fraction ``1 - visib_fract``."""
+
+    name: str
+    min_visib: float
+    max_visib: float
+
+    def contains(self, visib_fract: float) -> bool:
+        return self.min_visib <= visib_fract < self.max_visib or (self.max_visib >= 1.0 and visib_fract >= 1.0)
+
+
+OCCLUSION_BINS: tuple[OcclusionBin, ...] = (
+    OcclusionBin("0 %", 0.99, 1.0),
+    OcclusionBin("0-20 %", 0.8, 0.99),
+    OcclusionBin("20-40 %", 0.6, 0.8),
+    OcclusionBin("40-60 %", 0.4, 0.6),
+    OcclusionBin("60-80 %", 0.2, 0.4),
+    OcclusionBin("80-100 %", 0.0, 0.2),
+)
+"""Occlusion bins of the breakdown, on ``visib_fract``: the bins 0.8-1.0, 0.6-0.8, ..., 0.0-0.2 named by occlusion,
+with the unoccluded instances (``visib_fract >= 0.99``) split off 0.8-1.0 as "0 %". They cover [0, 1] without
+overlap."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What ``patchpose eval`` runs."""
+
+    split: str = "test"
+    objects: tuple[str, ...] = ()
+    """Model names to evaluate; empty: every model found."""
+    num_patches: int = 64
+    seed: int = 0
+    """Base seed; each frame's patch sampling is seeded from ``(seed, scene_id, im_id)``."""
+    limit: int | None = None
+    """Evaluate at most this many frames per object (the first ones in (scene, image) order)."""
+    gt_region: bool = False
+    """Skip detection and sample patches in the ground-truth region (ablation)."""
+    max_model_points: int = 2000
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    progress: bool = True
+
+
+class Estimator(Protocol):
+    """What the evaluation needs of a pose estimator (:class:`PoseEstimator` is one)."""
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+    ) -> tuple[list[PoseResult], Timings]: ...
+
+
+@dataclass(frozen=True)
+class EvalModel:
+    """One object's estimator with the metadata it was built from."""
+
+    meta: ModelMetadata
+    estimator: Estimator
+
+    @property
+    def symmetric(self) -> bool:
+        return self.meta.symmetry != "none"
+
+
+@dataclass(frozen=True)
+class InstanceResult:
+    """The outcome for one ground-truth instance; errors are ``inf`` when it received no pose."""
+
+    model: str
+    scene_id: int
+    im_id: int
+    obj_id: int
+    visib_fract: float
+    diameter_mm: float
+    symmetric: bool
+    pose: PoseResult | None
+    detected: bool
+    proj_2d_px: float
+    add_mm: float
+    adi_mm: float
+    rot_deg: float
+    trans_mm: float
+    time_s: float | None
+    """Wall time of the estimator call that produced the pose; ``None`` when no call was made."""
+    timings: Timings | None
+
+    @property
+    def add_or_adi_mm(self) -> float:
+        """The object's 3D error: ADI when symmetric, ADD otherwise (mm)."""
+        return self.adi_mm if self.symmetric else self.add_mm
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One row of the BOP results file."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    R_m2c: NDArray[np.float64]
+    t_m2c: NDArray[np.float64]
+    time_s: float
+
+
+def model_points(ply_path: Path, max_points: int) -> NDArray[np.float64]:
+    """Vertices (N, 3) mm of a mesh, subsampled deterministically (seed 0, sorted) to ``N <= max_points``."""
+    mesh = trimesh.load(str(ply_path), force="mesh")
+    if not isinstance(mesh, trimesh.Trimesh | trimesh.PointCloud):
+        raise EvaluationError(f"{ply_path}: not a mesh or point cloud ({type(mesh).__name__})")
+    pts = np.asarray(mesh.vertices, dtype=np.float64)
+    if len(pts) == 0:
+        raise EvaluationError(f"{ply_path}: the mesh has no vertices")
+    if len(pts) > max_points:
+        idx = np.sort(np.random.default_rng(0).choice(len(pts), size=max_points, replace=False))
+        pts = pts[idx]
+    return pts
+
+
+def frame_seed(seed: int, frame: Frame) -> int:
+    """A sampling seed for one frame, independent of which other frames are evaluated."""
+    return int(np.random.SeedSequence([seed, frame.scene_id, frame.im_id]).generate_state(1)[0])
+
+
+def is_visible(inst: GtInstance) -> bool:
+    """Whether the instance has visible pixels (a non-empty ``bbox_visib``)."""
+    return inst.bbox_visib[2] > 0 and inst.bbox_visib[3] > 0
+
+
+def gt_region(inst: GtInstance, side_px: int) -> Region:
+    """The square region of side ``side_px`` centred on the instance's (non-empty) visible bounding box."""
+    if not is_visible(inst):
+        raise ValueError("an instance without visible pixels has no ground-truth region")
+    x, y, w, h = inst.bbox_visib
+    return Region(x=round(x + w / 2 - side_px / 2), y=round(y + h / 2 - side_px / 2), w=side_px, h=side_px)
+
+
+def region_contains_object(region: Region, inst: GtInstance) -> bool:
+    """Whether the centre of the instance's visible bounding box lies inside ``region`` (never when invisible)."""
+    if not is_visible(inst):
+        return False
+    x, y, w, h = inst.bbox_visib
+    cx, cy = x + w / 2, y + h / 2
+    return region.x <= cx < region.x + region.w and region.y <= cy < region.y + region.h
+
+
+def score_instance(
+    model: EvalModel,
+    frame: Frame,
+    inst: GtInstance,
+    pose: PoseResult | None,
+    pts: NDArray[np.float64],
+    diameter_mm: float,
+    time_s: float | None,
+    timings: Timings | None,
+) -> InstanceResult:
+    """Errors of ``pose`` (or a failure when ``None``) against ``inst``."""
+    inf = float("inf")
+    if pose is None:
+        proj = add_e = adi_e = rot = trans = inf
+        detected = False
+    else:
+        args = (pose.R_m2c, pose.t_m2c, inst.R_m2c, inst.t_m2c)
+        proj = metrics.proj_2d_error(*args, pts, frame.K)
+        add_e = metrics.add(*args, pts)
+        adi_e = metrics.adi(*args, pts)
+        rot = rotation_angle_deg(pose.R_m2c, inst.R_m2c)
+        trans = float(np.linalg.norm(pose.t_m2c - inst.t_m2c))
+        detected = region_contains_object(pose.region, inst)
+    return InstanceResult(
+        model=model.meta.name,
+        scene_id=frame.scene_id,
+        im_id=frame.im_id,
+        obj_id=inst.obj_id,
+        visib_fract=float(inst.visib_fract),
+        diameter_mm=diameter_mm,
+        symmetric=model.symmetric,
+        pose=pose,
+        detected=detected,
+        proj_2d_px=proj,
+        add_mm=add_e,
+        adi_mm=adi_e,
+        rot_deg=rot,
+        trans_mm=trans,
+        time_s=time_s,
+        timings=timings,
+    )
+
+
+def match_poses(
+    poses: Sequence[PoseResult], instances: Sequence[GtInstance], symmetric: bool, pts: NDArray[np.float64]
+) -> list[PoseResult | None]:
+    """Assign poses to instances greedily, best score first, each to the free instance of least AD{D|I}.
+
+    Returns one entry per instance: its pose, or ``None`` when none was left for it.
+    """
+    assigned: list[PoseResult | None] = [None] * len(instances)
+    for pose in sorted(poses, key=lambda p: -p.score):
+        free = [k for k, a in enumerate(assigned) if a is None]
+        if not free:
+            break
+        errs = [
+            metrics.adi_or_add(symmetric, pose.R_m2c, pose.t_m2c, instances[k].R_m2c, instances[k].t_m2c, pts)
+            for k in free
+        ]
+        assigned[free[int(np.argmin(errs))]] = pose
+    return assigned
+
+
+def evaluate_frame(
+    model: EvalModel,
+    frame: Frame,
+    image_rgb: NDArray[np.uint8],
+    pts: NDArray[np.float64],
+    diameter_mm: float,
+    config: EvalConfig,
+) -> tuple[list[InstanceResult], list[ResultRow]]:
+    """Run ``model`` on one frame and score every instance of its object in it.
+
+    With ``config.gt_region`` each instance gets its own call on its region; an instance without visible
+    pixels then has no region and is a failure without a call.
+    """
+    instances = [inst for inst in frame.instances if inst.obj_id == model.meta.obj_id]
+    seed = frame_seed(config.seed, frame)
+    results: list[InstanceResult] = []
+    rows: list[ResultRow] = []
+    calls: list[tuple[list[GtInstance], Region | None, int]] = [(instances, None, len(instances))]
+    if config.gt_region:
+        calls = [([inst], gt_region(inst, model.meta.region_size_px), 1) for inst in instances if is_visible(inst)]
+        results += [
+            score_instance(model, frame, inst, None, pts, diameter_mm, None, None)
+            for inst in instances
+            if not is_visible(inst)
+        ]
+    for targets, region, max_instances in calls:
+        start = time.perf_counter()
+        poses, timings = model.estimator.estimate(
+            image_rgb,
+            K=frame.K,
+            region=region,
+            num_patches=config.num_patches,
+            seed=seed,
+            max_instances=max_instances,
+        )
+        elapsed = time.perf_counter() - start
+        rows += [
+            ResultRow(frame.scene_id, frame.im_id, model.meta.obj_id, p.score, p.R_m2c, p.t_m2c, elapsed) for p in poses
+        ]
+        assigned = match_poses(poses, targets, model.symmetric, pts)
+        results += [
+            score_instance(model, frame, inst, pose, pts, diameter_mm, elapsed, timings)
+            for inst, pose in zip(targets, assigned, strict=True)
+        ]
+    return results, rows
+
+
+def _stats(values: Sequence[float]) -> dict[str, float] | None:
+    """Mean and median of finite values, ``None`` when there are none."""
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return None
+    return {"mean": float(v.mean()), "median": float(np.median(v))}
+
+
+def _percentiles(values_ms: Sequence[float]) -> dict[str, float] | None:
+    v = np.asarray(values_ms, dtype=np.float64)
+    if v.size == 0:
+        return None
+    p50, p90, p99 = np.percentile(v, [50, 90, 99])
+    return {"mean": float(v.mean()), "p50": float(p50), "p90": float(p90), "p99": float(p99)}
+
+
+def summarise(results: Sequence[InstanceResult]) -> dict[str, Any]:
+    """Rates, AUC, error statistics and timing percentiles of a set of instance results.
+
+    Keys: ``n_instances``, ``n_images``, ``n_poses``, ``pose_rate`` (instances that got a pose),
+    ``detection_rate`` (instances whose pose's region contains the centre of their visible box),
+    ``proj_2d_5px``, ``add_adi_10pct`` (AD{D|I} < 10 % of the diameter), ``auc_adds_10cm``, ``errors``
+    (mean / median over posed instances: ``proj_2d_px``, ``add_adi_mm``, ``add_mm``, ``adi_mm``, ``rot_deg``,
+    ``trans_mm``) and ``timing_ms`` (mean, p50, p90, p99 over instances of the estimator call that produced
+    each: ``total`` wall time and the estimator's ``detect``, ``infer``, ``accumulate``, ``pnp`` stages).
+    Rates, errors and timings are ``None`` for an empty set.
+    """
+    n = len(results)
+    posed = [r for r in results if r.pose is not None]
+    summary: dict[str, Any] = {
+        "n_instances": n,
+        "n_images": len({(r.scene_id, r.im_id) for r in results}),
+        "n_poses": len(posed),
+    }
+    if n == 0:
+        rates: dict[str, float | None] = dict.fromkeys(
+            ("pose_rate", "detection_rate", "proj_2d_5px", "add_adi_10pct", "auc_adds_10cm")
+        )
+        return {**summary, **rates, "errors": None, "timing_ms": None}
+    proj = [r.proj_2d_px for r in results]
+    rel_3d = [r.add_or_adi_mm / r.diameter_mm for r in results]
+    summary |= {
+        "pose_rate": len(posed) / n,
+        "detection_rate": sum(r.detected for r in results) / n,
+        "proj_2d_5px": metrics.accuracy(proj, metrics.PROJ_2D_THRESHOLD_PX),
+        "add_adi_10pct": metrics.accuracy(rel_3d, metrics.ADD_THRESHOLD_DIAMETER),
+        "auc_adds_10cm": metrics.auc_adds([r.adi_mm for r in results]),
+        "errors": {
+            "proj_2d_px": _stats(proj),
+            "add_adi_mm": _stats([r.add_or_adi_mm for r in results]),
+            "add_mm": _stats([r.add_mm for r in results]),
+            "adi_mm": _stats([r.adi_mm for r in results]),
+            "rot_deg": _stats([r.rot_deg for r in results]),
+            "trans_mm": _stats([r.trans_mm for r in results]),
+        },
+    }
+    timed = [(r.time_s, r.timings) for r in results if r.time_s is not None and r.timings is not None]
+    summary["timing_ms"] = {
+        "total": _percentiles([1000.0 * t for t, _ in timed]),
+        **{stage: _percentiles([getattr(tm, f"{stage}_ms") for _, tm in timed]) for stage in TIMING_STAGES},
+    }
+    return summary
+
+
+def breakdown(results: Sequence[InstanceResult], bins: Sequence[OcclusionBin] = OCCLUSION_BINS) -> dict[str, Any]:
+    """:func:`summarise` of each occlusion bin, keyed by the bin's name."""
+    return {b.name: summarise([r for r in results if b.contains(r.visib_fract)]) for b in bins}
+
+
+def curves(results: Sequence[InstanceResult]) -> dict[str, Any] | None:
+    """Accuracy-threshold curves (for plotting) of a set of instance results; ``None`` when empty."""
+    if not results:
+        return None
+    return {
+        "proj_2d": {
+            "thresholds_px": metrics.PROJ_2D_CURVE_PX.tolist(),
+            "accuracy": metrics.accuracy_curve([r.proj_2d_px for r in results], metrics.PROJ_2D_CURVE_PX).tolist(),
+        },
+        "add_adi": {
+            "thresholds_diameter": metrics.ADD_CURVE_DIAMETER.tolist(),
+            "accuracy": metrics.accuracy_curve(
+                [r.add_or_adi_mm / r.diameter_mm for r in results], metrics.ADD_CURVE_DIAMETER
+            ).tolist(),
+        },
+        "adds": {
+            "thresholds_mm": metrics.ADDS_CURVE_MM.tolist(),
+            "accuracy": metrics.accuracy_curve([r.adi_mm for r in results], metrics.ADDS_CURVE_MM).tolist(),
+        },
+    }
+
+
+def write_results_csv(rows: Sequence[ResultRow], path: Path) -> None:
+    """Write ``rows`` in the BOP results format (see the module docstring)."""
+    with Path(path).open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(RESULTS_HEADER)
+        for r in rows:
+            writer.writerow(
+                [
+                    r.scene_id,
+                    r.im_id,
+                    r.obj_id,
+                    f"{r.score:.6f}",
+                    " ".join(f"{v:.8f}" for v in np.asarray(r.R_m2c).reshape(9)),
+                    " ".join(f"{v:.6f}" for v in np.asarray(r.t_m2c).reshape(3)),
+                    f"{r.time_s:.6f}" if r.time_s >= 0 else "-1",
+                ]
+            )
+
+
+@dataclass
+class Evaluation:
+    """Everything one evaluation produced."""
+
+    results: list[InstanceResult]
+    rows: list[ResultRow]
+    metrics: dict[str, Any]
+    curves: dict[str, Any]
+
+
+def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: EvalConfig) -> Evaluation:
+    """Run every model on the frames of ``dataset`` that show its object and score the poses."""
+    if not models:
+        raise EvaluationError("no models to evaluate")
+    names = [m.meta.name for m in models]
+    if len(set(names)) != len(names):
+        raise EvaluationError(f"model names must be unique, got {names}")
+    for m in models:
+        if m.meta.obj_id not in dataset.models_info:
+            raise EvaluationError(f"model {m.meta.name!r}: object {m.meta.obj_id} is not in the dataset's models")
+    pts = {m.meta.obj_id: model_points(dataset.model_path(m.meta.obj_id), config.max_model_points) for m in models}
+    all_frames = dataset.frames()
+    frames_of = {
+        m.meta.name: [f for f in all_frames if any(i.obj_id == m.meta.obj_id for i in f.instances)][: config.limit]
+        for m in models
+    }
+    todo = sorted({(f.scene_id, f.im_id): f for fs in frames_of.values() for f in fs}.items())
+    wanted = {name: {(f.scene_id, f.im_id) for f in fs} for name, fs in frames_of.items()}
+    results: list[InstanceResult] = []
+    rows: list[ResultRow] = []
+    n_posed = n_px5 = 0
+    bar = tqdm(todo, desc=f"eval {config.split}", unit="img", disable=not config.progress)
+    for key, frame in bar:
+        image = dataset.rgb(frame)
+        for m in models:
+            if key in wanted[m.meta.name]:
+                diameter = dataset.models_info[m.meta.obj_id].diameter_mm
+                res, rws = evaluate_frame(m, frame, image, pts[m.meta.obj_id], diameter, config)
+                results += res
+                rows += rws
+                n_posed += sum(r.pose is not None for r in res)
+                n_px5 += sum(r.proj_2d_px < metrics.PROJ_2D_THRESHOLD_PX for r in res)
+        bar.set_postfix(poses=f"{n_posed}/{len(results)}", px5=f"{n_px5 / max(1, len(results)):.2f}")
+    per_object = {}
+    per_object_curves = {}
+    for m in models:
+        mine = [r for r in results if r.model == m.meta.name]
+        per_object[m.meta.name] = {
+            "obj_id": m.meta.obj_id,
+            "diameter_mm": dataset.models_info[m.meta.obj_id].diameter_mm,
+            "symmetric": m.symmetric,
+            "metric_3d": "ADI" if m.symmetric else "ADD",
+            "summary": summarise(mine),
+            "by_occlusion": breakdown(mine),
+        }
+        per_object_curves[m.meta.name] = curves(mine)
+    report = {
+        "split": config.split,
+        "config": {
+            "num_patches": config.num_patches,
+            "seed": config.seed,
+            "limit": config.limit,
+            "gt_region": config.gt_region,
+            "max_model_points": config.max_model_points,
+            "estimator": asdict(config.estimator),
+        },
+        "notes": {
+            "rates": "fractions in [0, 1] of ground-truth instances; a missing pose is a failure (infinite error)",
+            "proj_2d_5px": "mean 2D reprojection error of the model points < 5 px",
+            "add_adi_10pct": "ADD (ADI for symmetric models) < 10 % of the dataset's diameter",
+            "auc_adds_10cm": "area under the ADD-S accuracy curve for thresholds 0-100 mm, normalised: perfect = 1.0",
+            "errors": "mean / median over the instances that received a pose",
+            "timing_ms": "per instance, of the estimator call that produced its pose",
+        },
+        "occlusion_bins": [asdict(b) for b in OCCLUSION_BINS],
+        "objects": per_object,
+        "overall": {"summary": summarise(results), "by_occlusion": breakdown(results)},
+    }
+    return Evaluation(
+        results=results,
+        rows=rows,
+        metrics=report,
+        curves={"objects": per_object_curves, "overall": curves(results)},
+    )
+
+
+def write_evaluation(evaluation: Evaluation, out_dir: Path) -> None:
+    """``results.csv``, ``metrics.json`` and ``curves.json`` in ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_results_csv(evaluation.rows, out / RESULTS_FILE)
+    (out / METRICS_FILE).write_text(json.dumps(evaluation.metrics, indent=2, allow_nan=False) + "\n")
+    (out / CURVES_FILE).write_text(json.dumps(evaluation.curves, allow_nan=False) + "\n")
+
+
+def load_models(models_dir: Path, names: Sequence[str], config: EstimatorConfig) -> list[EvalModel]:
+    """The service's estimators for ``models_dir/<name>/model.onnx`` (all of them when ``names`` is empty)."""
+    loaded = [OnnxModel.load(p) for p in find_model_files(models_dir)]
+    if names:
+        by_name = {m.meta.name: m for m in loaded}
+        missing = sorted(set(names) - set(by_name))
+        if missing:
+            raise EvaluationError(f"no model named {missing} in {models_dir} (found {sorted(by_name)})")
+        loaded = [by_name[n] for n in names]
+    if not loaded:
+        raise EvaluationError(f"no models found in {models_dir}")
+    return [EvalModel(meta=m.meta, estimator=PoseEstimator(m.meta, m.predict, config)) for m in loaded]
+
+
+def evaluate_split(
+    dataset_root: Path, models_dir: Path, out_dir: Path | None = None, config: EvalConfig = EvalConfig()
+) -> dict[str, Any]:
+    """Evaluate the models of ``models_dir`` on ``dataset_root``'s split; writes the outputs when ``out_dir``.
+
+    Returns the ``metrics.json`` content.
+    """
+    models = load_models(models_dir, config.objects, config.estimator)
+    evaluation = evaluate_models(BopDataset(Path(dataset_root), config.split), models, config)
+    if out_dir is not None:
+        write_evaluation(evaluation, out_dir)
+    return evaluation.metrics
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="patchpose eval", description=__doc__.splitlines()[0])
+    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root")
+    p.add_argument("--split", default="test", help="split directory of the dataset (default: test)")
+    p.add_argument("--models", type=Path, required=True, help="directory of models/<name>/model.onnx")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--objects", nargs="+", default=[], metavar="NAME", help="model names (comma or space separated)")
+    p.add_argument("--num-patches", type=int, default=64, help="patches sampled per region (default: 64)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--limit", type=int, default=None, help="at most N frames per object")
+    p.add_argument("--gt-region", action="store_true", help="skip detection: use the ground-truth region")
+    p.add_argument("--max-model-points", type=int, default=2000)
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(list(argv))
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    names = tuple(n for arg in args.objects for n in arg.split(",") if n)
+    config = EvalConfig(
+        split=args.split,
+        objects=names,
+        num_patches=args.num_patches,
+        seed=args.seed,
+        limit=args.limit,
+        gt_region=args.gt_region,
+        max_model_points=args.max_model_points,
+        progress=not args.no_progress,
+    )
+    report = evaluate_split(args.dataset, args.models, args.out, config)
+    o = report["overall"]["summary"]
+    print(
+        f"{o['n_instances']} instances: 2D-5px {o['proj_2d_5px']}, AD{{D|I}}-10% {o['add_adi_10pct']}, "
+        f"AUC ADD-S {o['auc_adds_10cm']}; wrote {args.out}"
+    )
+    return 0

@@ -1,0 +1,607 @@
+"""``patchpose train``: train one object's patch-heatmap network f(θ) (paper sections 4.1 and 5.1).
+
+::
+
+    patchpose train --dataset BOP_DIR --object ID --out RUN_DIR [--preset cpu|paper]
+                    [--iterations N] [--batch-size 64] [--lr 1e-3] [--resume]
+    torchrun --nproc_per_node=N -m training.train ...     # DistributedDataParallel, same arguments
+
+* Data: the ``train`` split of ``BOP_DIR`` (:class:`training.patches.FramePool`), batches drawn in
+  DataLoader worker processes (:class:`training.patches.PatchBatches`).
+* Optimisation: Adam, least-squares loss on ``H * W``-scaled heatmaps, linear warm-up then cosine
+  decay of the learning rate to ``min_lr_fraction * lr``.
+* Validation every ``--val-every`` iterations and at the end, on held-out renders (``--val-dataset``,
+  split ``--val-split``) through :class:`service.estimator.PoseEstimator` with a torch ``predict``:
+  the service's sampling, accumulation, peaks and PnP. By default the region is the ground-truth one
+  (``training.evaluate.gt_region``: fast enough to run during training); ``--val-detect`` puts the
+  detection in the loop as well. The 2D reprojection error is the minimum over the object's
+  symmetries (:meth:`training.symmetry.ObjectSymmetry.transforms`), AD{D|I} is ADI for symmetric objects.
+* Outputs in ``RUN_DIR``: ``ckpt.pt`` (:mod:`training.checkpoint`, written every ``--ckpt-every-s``
+  seconds, at each validation and at the end; ``--resume`` continues from it), ``train_log.csv``
+  (iteration, loss, lr, patches/s, elapsed), ``val_log.jsonl`` (one JSON line per validation).
+* Distributed: under ``torchrun`` each rank draws its own batches (seeded by rank), DDP averages the
+  gradients (gloo on the CPU, NCCL on GPUs); rank 0 logs, validates and checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from numpy.typing import NDArray
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from service.estimator import EstimatorConfig, PoseEstimator, Predict, Region
+from service.metadata import CameraIntrinsics, ModelMetadata
+from training import metrics
+from training.bop import BopDataset, ObjectInfo
+from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, save_checkpoint
+from training.evaluate import gt_region, model_points
+from training.network import DEFAULT_PRESET, PRESETS, NetworkConfig, PatchHeatmapNet, preset
+from training.patches import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    TRAIN_BACKGROUND_PHOTOS,
+    FramePool,
+    PatchBatches,
+    SamplingConfig,
+    load_background_photos,
+)
+from training.symmetry import ObjectSymmetry, compose_pose
+
+TRAIN_LOG = "train_log.csv"
+VAL_LOG = "val_log.jsonl"
+LOG_FIELDS = ("iteration", "loss", "lr", "patches_per_s", "elapsed_s")
+
+
+class TrainingError(RuntimeError):
+    """The training run cannot start (existing run without ``--resume``, bad arguments, ...)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation, logging and validation settings of one run (saved in the checkpoint)."""
+
+    iterations: int = 6000
+    batch_size: int = 64
+    lr: float = 1e-3
+    min_lr_fraction: float = 0.05
+    warmup_iterations: int = 200
+    seed: int = 0
+    workers: int = 1
+    threads: int = 2
+    log_every: int = 25
+    ckpt_every_s: float = 180.0
+    val_every: int = 1000
+    val_images: int = 40
+    val_detect: bool = False
+    val_num_patches: int = 64
+
+
+def lr_at(iteration: int, cfg: TrainConfig) -> float:
+    """Learning rate at ``iteration``: linear warm-up, then cosine decay to ``min_lr_fraction * lr``."""
+    if iteration < cfg.warmup_iterations:
+        return cfg.lr * (iteration + 1) / cfg.warmup_iterations
+    span = max(cfg.iterations - cfg.warmup_iterations, 1)
+    progress = min((iteration - cfg.warmup_iterations) / span, 1.0)
+    lo = cfg.lr * cfg.min_lr_fraction
+    return lo + 0.5 * (cfg.lr - lo) * (1.0 + math.cos(math.pi * progress))
+
+
+# --------------------------------------------------------------------------------------------------
+# distributed context
+
+
+@dataclass(frozen=True)
+class DistContext:
+    """This process's place in a (possibly single-process) run."""
+
+    rank: int
+    world_size: int
+    device: torch.device
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed() -> DistContext:
+    """Join the process group when started by ``torchrun`` (``WORLD_SIZE > 1``), else a single process."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistContext(0, 1, torch.device("cuda" if torch.cuda.is_available() else "cpu"))
+    rank = int(os.environ["RANK"])
+    local = int(os.environ.get("LOCAL_RANK", rank))
+    if torch.cuda.is_available():
+        torch.cuda.set_device(local)
+        dist.init_process_group("nccl")
+        device = torch.device("cuda", local)
+    else:
+        dist.init_process_group("gloo")
+        device = torch.device("cpu")
+    return DistContext(rank, world, device)
+
+
+# --------------------------------------------------------------------------------------------------
+# the model's self-description
+
+
+def object_symmetry(info: ObjectInfo) -> ObjectSymmetry:
+    """The object's symmetries from ``models_info``, views measured from its box centre."""
+    return ObjectSymmetry.from_models_info(
+        info.symmetries_discrete, info.symmetries_continuous, info.min_xyz + info.size_xyz / 2.0
+    )
+
+
+def model_metadata(
+    name: str,
+    info: ObjectInfo,
+    net: NetworkConfig,
+    camera: CameraIntrinsics,
+    region_size_px: int,
+    mesh_file: str | None,
+    version: str = "1",
+) -> ModelMetadata:
+    """What the exported ONNX file will say about itself."""
+    sym = object_symmetry(info)
+    return ModelMetadata(
+        name=name,
+        version=version,
+        obj_id=info.obj_id,
+        architecture=f"patchpose-heatmap/{net.preset}",
+        patch_size=net.patch_size,
+        mean=IMAGENET_MEAN,
+        std=IMAGENET_STD,
+        heatmap_height=net.heatmap_size,
+        heatmap_width=net.heatmap_size,
+        heatmap_scale_px=net.heatmap_scale_px,
+        sigma_px=net.sigma_px,
+        corners_3d_mm=tuple((float(c[0]), float(c[1]), float(c[2])) for c in info.corners_3d()),
+        diameter_mm=info.diameter_mm,
+        symmetry=sym.kind,
+        symmetries_continuous=tuple(
+            {"axis": tuple(float(a) for a in s["axis"]), "offset": tuple(float(o) for o in s["offset"])}
+            for s in info.symmetries_continuous
+        ),
+        symmetries_discrete=tuple(tuple(float(v) for v in np.asarray(S).reshape(16)) for S in info.symmetries_discrete),
+        camera=camera,
+        region_size_px=region_size_px,
+        mesh_file=mesh_file,
+    )
+
+
+def region_size_from_frames(dataset: BopDataset, obj_id: int, scale_px: int, quantile: float = 0.75) -> int:
+    """Side (px, a multiple of ``scale_px``) of the pose region: a quantile of the object's box size."""
+    sizes = [max(i.bbox_obj[2], i.bbox_obj[3]) for f in dataset.frames() for i in f.instances if i.obj_id == obj_id]
+    if not sizes:
+        raise TrainingError(f"no instance of object {obj_id} in {dataset.split_dir}")
+    side = float(np.quantile(sizes, quantile))
+    return int(math.ceil(side / scale_px) * scale_px)
+
+
+def camera_of(dataset: BopDataset) -> CameraIntrinsics:
+    """Intrinsics and image size of the first frame of the split (the training renders' camera)."""
+    frame = dataset.frames()[0]
+    h, w = dataset.rgb(frame).shape[:2]
+    K = frame.K
+    return CameraIntrinsics(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], width=w, height=h)
+
+
+def distance_range_mm(dataset: BopDataset, obj_id: int) -> tuple[float, float]:
+    z = [float(i.t_m2c[2]) for f in dataset.frames() for i in f.instances if i.obj_id == obj_id]
+    return min(z), max(z)
+
+
+# --------------------------------------------------------------------------------------------------
+# validation through the service's estimator
+
+
+@dataclass(frozen=True)
+class ValFrame:
+    """One held-out image and the ground truth of the object in it."""
+
+    rgb: NDArray[np.uint8]
+    K: NDArray[np.float64]
+    R_m2c: NDArray[np.float64]
+    t_m2c: NDArray[np.float64]
+    region: Region
+    visib_fract: float
+
+
+def load_val_frames(dataset: BopDataset, obj_id: int, limit: int, region_size_px: int) -> list[ValFrame]:
+    """The first ``limit`` frames of the split showing ``obj_id`` (first instance of it)."""
+    out = []
+    for frame in dataset.frames():
+        inst = next((i for i in frame.instances if i.obj_id == obj_id), None)
+        if inst is None:
+            continue
+        out.append(
+            ValFrame(
+                dataset.rgb(frame), frame.K, inst.R_m2c, inst.t_m2c, gt_region(inst, region_size_px), inst.visib_fract
+            )
+        )
+        if len(out) >= limit:
+            break
+    return out
+
+
+def torch_predict(net: PatchHeatmapNet, device: torch.device) -> Predict:
+    """A :data:`service.estimator.Predict` running ``net`` (eval mode, no gradients)."""
+
+    def predict(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        with torch.no_grad():
+            out = net(torch.from_numpy(np.ascontiguousarray(patches)).to(device))
+        return out.cpu().numpy().astype(np.float32)
+
+    return predict
+
+
+def symmetric_proj_2d_error(
+    R_est: NDArray[np.float64],
+    t_est: NDArray[np.float64],
+    R_gt: NDArray[np.float64],
+    t_gt: NDArray[np.float64],
+    pts: NDArray[np.float64],
+    K: NDArray[np.float64],
+    transforms: NDArray[np.float64],
+) -> float:
+    """2D reprojection error (px) minimised over the symmetric ground-truth poses ``gt ∘ S`` (S in ``transforms``)."""
+    return min(metrics.proj_2d_error(R_est, t_est, *compose_pose(R_gt, t_gt, S), pts, K) for S in transforms)
+
+
+def validate(
+    predict: Predict,
+    meta: ModelMetadata,
+    frames: Sequence[ValFrame],
+    pts: NDArray[np.float64],
+    symmetry: ObjectSymmetry,
+    detect: bool,
+    num_patches: int = 64,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """2D-5px and AD{D|I}-10 % rates (fractions) and median errors over ``frames``; no pose is a failure."""
+    est = PoseEstimator(meta, predict, EstimatorConfig(num_patches=num_patches))
+    transforms = symmetry.transforms(num_continuous=72)
+    symmetric = symmetry.kind != "none"
+    proj, rel3d = [], []
+    for i, f in enumerate(frames):
+        poses, _ = est.estimate(f.rgb, K=f.K, region=None if detect else f.region, seed=seed + i)
+        if not poses:
+            proj.append(float("inf"))
+            rel3d.append(float("inf"))
+            continue
+        p = poses[0]
+        proj.append(symmetric_proj_2d_error(p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts, f.K, transforms))
+        rel3d.append(metrics.adi_or_add(symmetric, p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts) / meta.diameter_mm)
+    finite = [e for e in proj if math.isfinite(e)]
+    return {
+        "n_images": len(frames),
+        "detection": "in the loop" if detect else "ground-truth region",
+        "proj_2d_5px": metrics.accuracy(proj, metrics.PROJ_2D_THRESHOLD_PX),
+        "add_adi_10pct": metrics.accuracy(rel3d, metrics.ADD_THRESHOLD_DIAMETER),
+        "median_proj_2d_px": float(np.median(finite)) if finite else None,
+        "pose_rate": len(finite) / max(len(frames), 1),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# the training loop
+
+
+@dataclass
+class RunInputs:
+    """Everything the loop needs, built by :func:`prepare_run` (or by a test)."""
+
+    net_config: NetworkConfig
+    sampling: SamplingConfig
+    pool: FramePool
+    backgrounds: list[NDArray[np.uint8]]
+    meta: ModelMetadata
+    mesh_path: str
+    symmetry: ObjectSymmetry
+    val_frames: list[ValFrame]
+    val_points: NDArray[np.float64] | None
+    extra: dict[str, Any]
+
+
+class ScaledHeatmaps(torch.nn.Module):
+    """``net.forward_scaled`` as a module's forward, so DDP's gradient hooks see the training pass."""
+
+    def __init__(self, net: PatchHeatmapNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        return self.net.forward_scaled(patches)
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def run_training(
+    inputs: RunInputs, cfg: TrainConfig, run_dir: Path, ctx: DistContext, resume: bool, progress: bool = True
+) -> Checkpoint:
+    """Train (or resume) and return the final checkpoint; rank 0 writes ``run_dir``."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    run_dir = Path(run_dir)
+    ckpt_path = run_dir / CHECKPOINT_FILE
+    net = PatchHeatmapNet(inputs.net_config).to(ctx.device)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    start = 0
+    if ckpt_path.is_file():
+        if not resume:
+            raise TrainingError(f"{ckpt_path} exists: pass --resume to continue it or choose another --out")
+        old = load_checkpoint(ckpt_path)
+        if old.network != inputs.net_config:
+            raise TrainingError(f"{ckpt_path} was trained with {old.network}, not {inputs.net_config}")
+        net.load_state_dict(old.model)
+        if old.optimizer is not None:
+            opt.load_state_dict(old.optimizer)
+        start = old.iteration
+        if ctx.is_main:
+            print(f"resuming {ckpt_path} at iteration {start}", file=sys.stderr)
+    elif resume and ctx.is_main:
+        print(f"--resume: no checkpoint in {run_dir} yet, starting from iteration 0", file=sys.stderr)
+    scaled = ScaledHeatmaps(net)
+    model: torch.nn.Module = DistributedDataParallel(scaled) if ctx.world_size > 1 else scaled
+
+    data = PatchBatches(inputs.pool, inputs.backgrounds, inputs.net_config, inputs.sampling, cfg.seed, ctx.rank, start)
+    loader = DataLoader(
+        data,
+        batch_size=None,
+        num_workers=cfg.workers,
+        worker_init_fn=_worker_init if cfg.workers else None,
+        prefetch_factor=4 if cfg.workers else None,
+        persistent_workers=False,
+    )
+    train_dict = {
+        **dataclasses.asdict(cfg),
+        "sampling": dataclasses.asdict(inputs.sampling),
+        "world_size": ctx.world_size,
+        **inputs.extra,
+    }
+
+    def checkpoint(iteration: int) -> Checkpoint:
+        return Checkpoint(
+            model={k: v.detach().cpu() for k, v in net.state_dict().items()},
+            optimizer=opt.state_dict(),
+            iteration=iteration,
+            network=inputs.net_config,
+            train=train_dict,
+            meta=inputs.meta,
+            mesh_path=inputs.mesh_path,
+        )
+
+    def run_validation(iteration: int) -> None:
+        if not inputs.val_frames or inputs.val_points is None:
+            return
+        net.eval()
+        t0 = time.perf_counter()
+        res = validate(
+            torch_predict(net, ctx.device), inputs.meta, inputs.val_frames, inputs.val_points,
+            inputs.symmetry, cfg.val_detect, cfg.val_num_patches, seed=cfg.seed,
+        )  # fmt: skip
+        net.train()
+        res = {"iteration": iteration, **res, "seconds": round(time.perf_counter() - t0, 2)}
+        with (run_dir / VAL_LOG).open("a") as f:
+            f.write(json.dumps(res) + "\n")
+        print(f"validation @ {iteration}: {json.dumps(res)}", file=sys.stderr)
+
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        new_log = not (run_dir / TRAIN_LOG).is_file()
+        log_file = (run_dir / TRAIN_LOG).open("a", newline="")
+        log = csv.writer(log_file)
+        if new_log:
+            log.writerow(LOG_FIELDS)
+    bar = tqdm(
+        total=cfg.iterations, initial=start, disable=not (progress and ctx.is_main), mininterval=5.0,
+        desc="train", unit="it", dynamic_ncols=True,
+    )  # fmt: skip
+    net.train()
+    iteration = start
+    t_start = time.perf_counter()
+    t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
+    last_ckpt = time.perf_counter()
+    batches = iter(loader)
+    try:
+        while iteration < cfg.iterations:
+            batch = next(batches)
+            lr = lr_at(iteration, cfg)
+            for group in opt.param_groups:
+                group["lr"] = lr
+            x = batch["patches"].to(ctx.device, non_blocking=True)
+            y = batch["targets_scaled"].to(ctx.device, non_blocking=True)
+            loss = torch.nn.functional.mse_loss(model(x), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            iteration += 1
+            n_window += len(x)
+            loss_window += float(loss.detach())
+            bar.update(1)
+            if iteration % cfg.log_every == 0 or iteration == cfg.iterations:
+                dt = time.perf_counter() - t_window
+                steps = n_window / len(x)
+                pps = n_window * ctx.world_size / max(dt, 1e-9)
+                mean_loss = loss_window / max(steps, 1)
+                bar.set_postfix(loss=f"{mean_loss:.4f}", patches_s=f"{pps:.0f}")
+                if ctx.is_main:
+                    elapsed = time.perf_counter() - t_start
+                    log.writerow([iteration, f"{mean_loss:.6f}", f"{lr:.6g}", f"{pps:.1f}", f"{elapsed:.1f}"])
+                    log_file.flush()
+                t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
+            if ctx.is_main and cfg.val_every and iteration % cfg.val_every == 0 and iteration < cfg.iterations:
+                save_checkpoint(ckpt_path, checkpoint(iteration))
+                last_ckpt = time.perf_counter()
+                run_validation(iteration)
+            elif ctx.is_main and time.perf_counter() - last_ckpt > cfg.ckpt_every_s:
+                save_checkpoint(ckpt_path, checkpoint(iteration))
+                last_ckpt = time.perf_counter()
+    except KeyboardInterrupt:
+        if ctx.is_main:
+            save_checkpoint(ckpt_path, checkpoint(iteration))
+            print(f"interrupted: saved {ckpt_path} at iteration {iteration}", file=sys.stderr)
+        raise
+    finally:
+        bar.close()
+        if ctx.is_main:
+            log_file.close()
+    final = checkpoint(iteration)
+    if ctx.is_main:
+        save_checkpoint(ckpt_path, final)
+        run_validation(iteration)
+    return final
+
+
+# --------------------------------------------------------------------------------------------------
+# command line
+
+
+def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
+    """Load the dataset, build the pool, the metadata and the validation set from the arguments."""
+    dataset = BopDataset(args.dataset, args.train_split)
+    if args.object not in dataset.models_info:
+        raise TrainingError(f"object {args.object} is not in {dataset.root}/models/models_info.json")
+    info = dataset.models_info[args.object]
+    overrides = {} if args.sigma_px is None else {"sigma_px": args.sigma_px}
+    net_cfg = preset(args.preset, **overrides)
+    symmetry = object_symmetry(info)
+    sampling = SamplingConfig(
+        batch_size=args.batch_size,
+        frames_per_batch=args.frames_per_batch,
+        background_photo_fraction=args.background_fraction,
+    )
+    pool = FramePool.from_bop(
+        dataset, args.object, info.corners_3d(), symmetry, sampling.near_margin_px, net_cfg.patch_size,
+        max_frames=args.max_frames,
+    )  # fmt: skip
+    backgrounds = load_background_photos(TRAIN_BACKGROUND_PHOTOS) if args.background_fraction > 0 else []
+    mesh_path = dataset.model_path(args.object)
+    region = region_size_from_frames(dataset, args.object, net_cfg.heatmap_scale_px)
+    name = args.name or f"obj_{args.object:06d}"
+    meta = model_metadata(name, info, net_cfg, camera_of(dataset), region, mesh_path.name)
+    cfg = TrainConfig(
+        iterations=args.iterations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_iterations=min(args.warmup, max(args.iterations // 10, 1)),
+        seed=args.seed,
+        workers=args.workers,
+        threads=args.threads,
+        val_every=args.val_every,
+        val_images=args.val_images,
+        val_detect=args.val_detect,
+        ckpt_every_s=args.ckpt_every_s,
+    )
+    val_frames: list[ValFrame] = []
+    val_points = None
+    if args.val_images > 0:
+        val_ds = BopDataset(args.val_dataset or args.dataset, args.val_split)
+        val_frames = load_val_frames(val_ds, args.object, args.val_images, region)
+        if not val_frames:
+            raise TrainingError(f"no validation frame of object {args.object} in {val_ds.split_dir}")
+        val_points = model_points(mesh_path, 2000)
+    extra = {
+        "dataset": str(Path(args.dataset).resolve()),
+        "train_split": args.train_split,
+        "object": args.object,
+        "train_frames": len(pool),
+        "val_dataset": str(Path(args.val_dataset or args.dataset).resolve()),
+        "val_split": args.val_split,
+        "distance_range_mm": distance_range_mm(dataset, args.object),
+    }
+    return (
+        RunInputs(
+            net_cfg,
+            sampling,
+            pool,
+            backgrounds,
+            meta,
+            str(mesh_path.resolve()),
+            symmetry,
+            val_frames,
+            val_points,
+            extra,
+        ),
+        cfg,
+    )
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="patchpose train", description=__doc__.splitlines()[0])
+    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root (training split inside)")
+    p.add_argument("--object", type=int, required=True, help="BOP object id")
+    p.add_argument("--out", type=Path, required=True, help="run directory (checkpoint, logs)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET, help="network preset")
+    p.add_argument("--name", default=None, help="model name (default obj_XXXXXX)")
+    p.add_argument("--iterations", type=int, default=TrainConfig.iterations)
+    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
+    p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iterations)
+    p.add_argument("--sigma-px", type=float, default=None, help="override the preset's target sigma (px)")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
+    p.add_argument("--train-split", default="train")
+    p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
+    p.add_argument("--frames-per-batch", type=int, default=SamplingConfig.frames_per_batch)
+    p.add_argument("--background-fraction", type=float, default=SamplingConfig.background_photo_fraction)
+    p.add_argument(
+        "--val-dataset", type=Path, default=None, help="BOP root of the held-out renders (default --dataset)"
+    )
+    p.add_argument("--val-split", default="test")
+    p.add_argument("--val-images", type=int, default=TrainConfig.val_images, help="0 disables validation")
+    p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
+    p.add_argument("--val-detect", action="store_true", help="validate with detection in the loop")
+    p.add_argument("--ckpt-every-s", type=float, default=TrainConfig.ckpt_every_s)
+    p.add_argument("--workers", type=int, default=TrainConfig.workers, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch threads of the training process")
+    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(list(argv))
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt)  # a killed run saves its checkpoint like Ctrl-C
+    ctx = init_distributed()
+    try:
+        inputs, cfg = prepare_run(args)
+        run_training(inputs, cfg, args.out, ctx, args.resume, progress=not args.no_progress)
+    except TrainingError as exc:
+        print(f"patchpose train: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if ctx.world_size > 1 and dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
