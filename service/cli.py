@@ -36,9 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
-        extra = (
-            "the 'train' extra (pip install 'patchpose[train]')" if module_name.startswith("training") else ""
-        )
+        extra = "the 'train' extra (pip install 'patchpose[train]')" if module_name.startswith("training") else ""
         print(
             f"patchpose {name}: cannot import {exc.name!r}; install {extra or 'the missing package'}",
             file=sys.stderr,

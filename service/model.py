@@ -65,13 +65,9 @@ class OnnxModel:
         want_in = [3, m.patch_size, m.patch_size]
         want_out = [m.num_corners, m.heatmap_height, m.heatmap_width]
         if m.input_name not in inputs or list(inputs[m.input_name][1:]) != want_in:
-            raise ModelLoadError(
-                f"{self.path}: input {m.input_name!r} is {inputs}, metadata says [N, *{want_in}]"
-            )
+            raise ModelLoadError(f"{self.path}: input {m.input_name!r} is {inputs}, metadata says [N, *{want_in}]")
         if m.output_name not in outputs or list(outputs[m.output_name][1:]) != want_out:
-            raise ModelLoadError(
-                f"{self.path}: output {m.output_name!r} is {outputs}, metadata says [N, *{want_out}]"
-            )
+            raise ModelLoadError(f"{self.path}: output {m.output_name!r} is {outputs}, metadata says [N, *{want_out}]")
 
     @property
     def mesh_path(self) -> Path | None:
