@@ -13,6 +13,12 @@ Writes into ``--out``:
 * the object's mesh (copied from the checkpoint's ``mesh_path``, same file name);
 * ``config.json``: the network and training configuration, the metadata, the camera and distance
   range of the training renders, and the heatmap reach;
+* the run's ``train_log.csv`` and ``val_log.jsonl`` when they lie beside the checkpoint;
+* with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
+  for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
+  the model plus the 2D reprojection rate minimised over the object's symmetries, recomputed from
+  ``EVAL_DIR/results.csv`` (the same number as the summary's for an object without symmetry; the one
+  that means something for the can, whose network predicts a canonical pose about its axis);
 * with ``--samples ROOT:SPLIT:N`` (repeatable): ``samples/`` with the first ``N`` images of that BOP
   split showing the object (``<scene>_<im>.png``, RGB) and ``samples/gt.json``: per image file its
   BOP ground truth of the object (``K``, ``R_m2c``, ``t_m2c`` mm, ``obj_id``, ``visib_fract``, source).
@@ -23,24 +29,34 @@ The ONNX graph is traced with ``torch.onnx.export(..., dynamo=False)`` and check
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shutil
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import onnx
 import torch
+from numpy.typing import NDArray
 
 from service.metadata import ModelMetadata
-from service.model import MODEL_FILE
+from service.model import MODEL_FILE, OnnxModel
+from training import metrics
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, load_checkpoint
+from training.evaluate import model_points
+from training.patches import FramePool, corner_reachability
+from training.train import object_symmetry, symmetric_proj_2d_error
 
 CONFIG_FILE = "config.json"
 SAMPLES_DIR = "samples"
 SAMPLES_GT = "gt.json"
+VALIDATION_FILE = "validation.json"
+RUN_LOGS = ("train_log.csv", "val_log.jsonl")
 DEFAULT_OPSET = 17
 
 
@@ -53,16 +69,19 @@ def export_onnx(ckpt: Checkpoint, meta: ModelMetadata, path: Path, opset: int = 
     net = ckpt.build_network()
     c = ckpt.network
     example = torch.zeros(2, 3, c.patch_size, c.patch_size)
-    torch.onnx.export(
-        net,
-        (example,),
-        str(path),
-        input_names=[meta.input_name],
-        output_names=[meta.output_name],
-        dynamic_axes={meta.input_name: {0: "batch"}, meta.output_name: {0: "batch"}},
-        opset_version=opset,
-        dynamo=False,
-    )
+    with warnings.catch_warnings():
+        # the TorchScript exporter (dynamo=False) is chosen on purpose; it warns that it is the legacy one
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            net,
+            (example,),
+            str(path),
+            input_names=[meta.input_name],
+            output_names=[meta.output_name],
+            dynamic_axes={meta.input_name: {0: "batch"}, meta.output_name: {0: "batch"}},
+            opset_version=opset,
+            dynamo=False,
+        )
     model = onnx.load(str(path))
     del model.metadata_props[:]
     for key, value in meta.to_props().items():
@@ -71,6 +90,20 @@ def export_onnx(ckpt: Checkpoint, meta: ModelMetadata, path: Path, opset: int = 
     model.producer_name = "patchpose"
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
+
+
+def training_reachability(ckpt: Checkpoint, max_frames: int = 100) -> float | None:
+    """:func:`training.patches.corner_reachability` on the first training images (``None`` without the data)."""
+    root, split = ckpt.train.get("dataset"), ckpt.train.get("train_split")
+    if root is None or split is None or not (Path(root) / split).is_dir():
+        return None
+    ds = BopDataset(Path(root), split)
+    info = ds.models_info[ckpt.meta.obj_id]
+    pool = FramePool.from_bop(
+        ds, info.obj_id, info.corners_3d(), object_symmetry(info), patch_size=ckpt.network.patch_size,
+        max_frames=max_frames,
+    )  # fmt: skip
+    return corner_reachability(pool, ckpt.network, np.random.default_rng(0))
 
 
 def export_config(ckpt: Checkpoint, meta: ModelMetadata) -> dict[str, Any]:
@@ -90,6 +123,7 @@ def export_config(ckpt: Checkpoint, meta: ModelMetadata) -> dict[str, Any]:
                 -c.heatmap_size // 2 * c.heatmap_scale_px,
                 (c.heatmap_size // 2 - 1) * c.heatmap_scale_px,
             ],
+            "reachable_fraction_on_training_images": training_reachability(ckpt),
             "unreachable_corners": (
                 "a corner outside a patch's heatmap keeps only the Gaussian mass inside it (none, far outside): "
                 "that patch says nothing about the corner, the other patches of the region do"
@@ -130,6 +164,94 @@ def write_samples(out_dir: Path, obj_id: int, sources: Sequence[tuple[Path, str,
     return path
 
 
+def symmetric_proj_2d_rate(
+    results_csv: Path,
+    dataset: BopDataset,
+    obj_id: int,
+    pts: NDArray[np.float64],
+    threshold_px: float,
+    limit: int | None = None,
+) -> dict[str, Any]:
+    """Fraction of instances of ``obj_id`` whose best-scored pose in ``results_csv`` is within ``threshold_px``.
+
+    The error is :func:`training.train.symmetric_proj_2d_error` (minimum over the symmetric ground
+    truths, 360 samples of a continuous symmetry); an instance without a pose is a failure. ``limit``:
+    only the first frames showing the object, as ``patchpose eval --limit`` evaluated them.
+    """
+    best: dict[tuple[int, int], tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
+    with Path(results_csv).open() as f:
+        for row in csv.DictReader(f):
+            if int(row["obj_id"]) != obj_id:
+                continue
+            key = (int(row["scene_id"]), int(row["im_id"]))
+            score = float(row["score"])
+            if key not in best or score > best[key][0]:
+                R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
+                t = np.array([float(v) for v in row["t"].split()])
+                best[key] = (score, R, t)
+    info = dataset.models_info[obj_id]
+    transforms = object_symmetry(info).transforms(num_continuous=360)
+    errors = []
+    frames = [f for f in dataset.frames() if any(i.obj_id == obj_id for i in f.instances)][:limit]
+    for frame in frames:
+        for inst in (i for i in frame.instances if i.obj_id == obj_id):
+            found = best.get((frame.scene_id, frame.im_id))
+            errors.append(
+                float("inf")
+                if found is None
+                else symmetric_proj_2d_error(found[1], found[2], inst.R_m2c, inst.t_m2c, pts, frame.K, transforms)
+            )
+    finite = [e for e in errors if np.isfinite(e)]
+    return {
+        "n_instances": len(errors),
+        "proj_2d_5px_symmetric": metrics.accuracy(errors, threshold_px),
+        "median_proj_2d_px_symmetric": float(np.median(finite)) if finite else None,
+    }
+
+
+def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str]]) -> Path:
+    """``out_dir/validation.json`` from ``patchpose eval`` outputs ``(label, eval_dir, bop_root, split)``."""
+    meta = OnnxModel.load(Path(out_dir) / MODEL_FILE).meta
+    out: dict[str, Any] = {
+        "model": meta.name,
+        "note": (
+            "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX); "
+            "rates are fractions; proj_2d_5px_symmetric: 2D error minimised over the object's symmetries"
+        ),
+    }
+    for label, eval_dir, root, split in reports:
+        report = json.loads((Path(eval_dir) / "metrics.json").read_text())
+        if meta.name not in report["objects"]:
+            raise ExportError(f"{eval_dir}/metrics.json has no results for {meta.name!r}")
+        ds = BopDataset(root, split)
+        pts = model_points(ds.model_path(meta.obj_id), 2000)
+        obj = report["objects"][meta.name]
+        out[label] = {
+            "dataset": f"{Path(root).name}/{split}",
+            "summary": obj["summary"],
+            "by_occlusion": obj["by_occlusion"],
+            **symmetric_proj_2d_rate(
+                Path(eval_dir) / "results.csv",
+                ds,
+                meta.obj_id,
+                pts,
+                metrics.PROJ_2D_THRESHOLD_PX,
+                report["config"]["limit"],
+            ),
+        }
+    path = Path(out_dir) / VALIDATION_FILE
+    path.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def parse_report_source(text: str) -> tuple[str, Path, Path, str]:
+    """``LABEL:EVAL_DIR:ROOT:SPLIT`` -> ``(LABEL, Path(EVAL_DIR), Path(ROOT), SPLIT)``."""
+    parts = text.split(":")
+    if len(parts) != 4:
+        raise argparse.ArgumentTypeError(f"expected LABEL:EVAL_DIR:ROOT:SPLIT, got {text!r}")
+    return parts[0], Path(parts[1]), Path(parts[2]), parts[3]
+
+
 def parse_sample_source(text: str) -> tuple[Path, str, int]:
     """``ROOT:SPLIT:N`` -> ``(Path(ROOT), SPLIT, N)``."""
     try:
@@ -158,6 +280,9 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     onnx_path = out_dir / MODEL_FILE
     export_onnx(ckpt, meta, onnx_path, opset)
     shutil.copyfile(mesh, out_dir / mesh.name)
+    for log in RUN_LOGS:  # the training run's logs travel with the model
+        if (Path(ckpt_path).parent / log).is_file():
+            shutil.copyfile(Path(ckpt_path).parent / log, out_dir / log)
     (out_dir / CONFIG_FILE).write_text(json.dumps(export_config(ckpt, meta), indent=2) + "\n")
     return onnx_path
 
@@ -172,19 +297,29 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "--samples", type=parse_sample_source, action="append", default=[], metavar="ROOT:SPLIT:N",
         help="copy the first N images of a BOP split (and their ground truth) into samples/",
     )  # fmt: skip
+    p.add_argument(
+        "--eval-report", type=parse_report_source, action="append", default=[], metavar="LABEL:EVAL_DIR:ROOT:SPLIT",
+        help="write validation.json from a patchpose eval output of this model",
+    )  # fmt: skip
+    p.add_argument("--skip-onnx", action="store_true", help="keep the existing model.onnx (samples/report only)")
     return p.parse_args(list(argv))
 
 
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
     try:
-        path = export(args.checkpoint, args.out, args.version, args.opset)
+        path = args.out / MODEL_FILE if args.skip_onnx else export(args.checkpoint, args.out, args.version, args.opset)
         if args.samples:
             write_samples(args.out, load_checkpoint(args.checkpoint).meta.obj_id, args.samples)
+        if args.eval_report:
+            write_validation(args.out, args.eval_report)
     except ExportError as exc:
         print(f"patchpose export: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if not args.skip_onnx:
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if args.eval_report:
+        print(f"wrote {args.out / VALIDATION_FILE}")
     return 0
 
 

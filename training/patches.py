@@ -130,6 +130,27 @@ def crop_frame(
     )
 
 
+def corner_reachability(pool: FramePool, net: NetworkConfig, rng: np.random.Generator, per_frame: int = 100) -> float:
+    """Fraction of (visible-mask pixel, corner) pairs whose corner falls inside that patch's heatmap.
+
+    Patch centres are drawn uniformly on the visible masks of the pool's images, ``per_frame`` each.
+    """
+    grid = net.grid
+    inside = total = 0
+    for crop in pool.crops:
+        ys, xs = np.nonzero(crop.mask_visib)
+        if len(xs) == 0:
+            continue
+        idx = rng.integers(0, len(xs), per_frame)
+        centres = np.stack([xs[idx], ys[idx]], axis=1).astype(np.float64)
+        offsets = crop.corners_2d[None] - centres[:, None, :]
+        rc = grid.offset_to_cell(offsets.reshape(-1, 2))
+        ok = (rc[:, 0] > -0.5) & (rc[:, 0] < grid.height - 0.5) & (rc[:, 1] > -0.5) & (rc[:, 1] < grid.width - 0.5)
+        inside += int(ok.sum())
+        total += len(ok)
+    return inside / max(total, 1)
+
+
 def load_background_photos(names: Sequence[str]) -> list[NDArray[np.uint8]]:
     """scikit-image's bundled photographs ``names`` as (H, W, 3) uint8 RGB (``training.backgrounds.load_photo``)."""
     return [load_photo(name) for name in names]

@@ -50,10 +50,11 @@ from tqdm import tqdm
 from service.estimator import EstimatorConfig, PoseEstimator, Predict, Region
 from service.metadata import CameraIntrinsics, ModelMetadata
 from training import metrics
+from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.bop import BopDataset, ObjectInfo
 from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, save_checkpoint
 from training.evaluate import gt_region, model_points
-from training.network import DEFAULT_PRESET, PRESETS, NetworkConfig, PatchHeatmapNet, preset
+from training.network import DEFAULT_PRESET, PRESETS, NetworkConfig, PatchHeatmapNet, heatmap_loss, preset
 from training.patches import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -321,14 +322,14 @@ class RunInputs:
 
 
 class ScaledHeatmaps(torch.nn.Module):
-    """``net.forward_scaled`` as a module's forward, so DDP's gradient hooks see the training pass."""
+    """``net.forward_raw`` as a module's forward, so DDP's gradient hooks see the training pass."""
 
     def __init__(self, net: PatchHeatmapNet) -> None:
         super().__init__()
         self.net = net
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        return self.net.forward_scaled(patches)
+        return self.net.forward_raw(patches)
 
 
 def _worker_init(_: int) -> None:
@@ -433,7 +434,7 @@ def run_training(
                 group["lr"] = lr
             x = batch["patches"].to(ctx.device, non_blocking=True)
             y = batch["targets_scaled"].to(ctx.device, non_blocking=True)
-            loss = torch.nn.functional.mse_loss(model(x), y)
+            loss = heatmap_loss(inputs.net_config, model(x), y)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -485,13 +486,22 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
     if args.object not in dataset.models_info:
         raise TrainingError(f"object {args.object} is not in {dataset.root}/models/models_info.json")
     info = dataset.models_info[args.object]
-    overrides = {} if args.sigma_px is None else {"sigma_px": args.sigma_px}
+    overrides: dict[str, Any] = {} if args.sigma_px is None else {"sigma_px": args.sigma_px}
+    if args.batch_norm:
+        overrides["batch_norm"] = True
+    if args.output is not None:
+        overrides["output"] = args.output
+    if args.decoder is not None:
+        overrides["decoder"] = args.decoder
+        if args.decoder == "direct":
+            overrides["seed_size"] = args.seed_size
     net_cfg = preset(args.preset, **overrides)
     symmetry = object_symmetry(info)
     sampling = SamplingConfig(
         batch_size=args.batch_size,
         frames_per_batch=args.frames_per_batch,
         background_photo_fraction=args.background_fraction,
+        augment=NO_AUGMENTATION if args.no_augment else AugmentConfig(),
     )
     pool = FramePool.from_bop(
         dataset, args.object, info.corners_3d(), symmetry, sampling.near_margin_px, net_cfg.patch_size,
@@ -561,6 +571,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
     p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iterations)
     p.add_argument("--sigma-px", type=float, default=None, help="override the preset's target sigma (px)")
+    p.add_argument("--batch-norm", action="store_true", help="batch normalisation after each convolution")
+    p.add_argument("--decoder", choices=("residual", "direct"), default=None, help="override the preset's decoder")
+    p.add_argument("--seed-size", type=int, default=16, help="coarse map side of the direct decoder")
+    p.add_argument(
+        "--output", choices=("linear", "softmax"), default=None,
+        help="override the preset's output: linear + least squares (paper) or softmax + cross-entropy",
+    )  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
     p.add_argument("--train-split", default="train")
     p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
@@ -577,6 +594,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=TrainConfig.workers, help="DataLoader worker processes")
     p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch threads of the training process")
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--no-augment", action="store_true", help="no patch-level augmentation")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
 

@@ -13,6 +13,7 @@ from training.patches import (
     FrameCrop,
     FramePool,
     SamplingConfig,
+    corner_reachability,
     crop_frame,
     load_background_photos,
     sample_batch,
@@ -122,3 +123,16 @@ def test_pool_from_bop(tmp_path: Path) -> None:
         assert ys.max() <= hi[1] + 1
     with pytest.raises(ValueError, match="object 99"):
         FramePool.from_bop(ds, 99, info.corners_3d(), ObjectSymmetry.none())
+
+
+def test_corner_reachability_counts_corners_inside_the_heatmap() -> None:
+    mask = np.zeros((100, 100), bool)
+    mask[45:55, 45:55] = True
+    near = np.full((8, 2), 50.0)
+    far = near.copy()
+    far[:4, 0] += 300.0  # 300 px right of every patch: outside the +-128 px reach
+    box = np.array([0, 0, 100, 100])
+    pool = FramePool([FrameCrop(np.zeros((100, 100, 3), np.uint8), mask, near, box)])
+    assert corner_reachability(pool, NET, np.random.default_rng(0)) == 1.0
+    pool = FramePool([FrameCrop(np.zeros((100, 100, 3), np.uint8), mask, far, box)])
+    assert corner_reachability(pool, NET, np.random.default_rng(0)) == 0.5
