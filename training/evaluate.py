@@ -45,12 +45,17 @@ from service.metadata import ModelMetadata
 from service.model import OnnxModel, find_model_files
 from training import metrics
 from training.bop import BopDataset, Frame, GtInstance
+from training.symmetry import object_symmetry
 
 RESULTS_FILE = "results.csv"
 METRICS_FILE = "metrics.json"
 CURVES_FILE = "curves.json"
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 TIMING_STAGES = ("detect", "infer", "accumulate", "pnp")
+IDENTITY = np.eye(4)[None]
+"""The symmetry group of an object without symmetries: (1, 4, 4)."""
+SYMMETRY_STEPS = 360
+"""Angles (1 degree apart) that sample a continuous symmetry for the symmetric 2D error."""
 """Stages of :class:`service.estimator.Timings` reported in ``timing_ms`` (fields ``<stage>_ms``)."""
 
 
@@ -220,19 +225,26 @@ def score_instance(
     diameter_mm: float,
     time_s: float | None,
     timings: Timings | None,
+    transforms: NDArray[np.float64] = IDENTITY,
 ) -> InstanceResult:
-    """Errors of ``pose`` (or a failure when ``None``) against ``inst``."""
+    """Errors of ``pose`` (or a failure when ``None``) against ``inst``.
+
+    ``transforms`` (M, 4, 4) are the object's symmetries: the 2D, rotation and translation errors are
+    measured against the closest symmetric ground-truth pose (:func:`training.metrics.closest_symmetric_pose`);
+    ADD always against the ground truth as written, ADI needs no such care.
+    """
     inf = float("inf")
     if pose is None:
         proj = add_e = adi_e = rot = trans = inf
         detected = False
     else:
         args = (pose.R_m2c, pose.t_m2c, inst.R_m2c, inst.t_m2c)
-        proj = metrics.proj_2d_error(*args, pts, frame.K)
+        R_sym, t_sym = metrics.closest_symmetric_pose(*args, pts, frame.K, transforms)
+        proj = metrics.proj_2d_error(pose.R_m2c, pose.t_m2c, R_sym, t_sym, pts, frame.K)
         add_e = metrics.add(*args, pts)
         adi_e = metrics.adi(*args, pts)
-        rot = rotation_angle_deg(pose.R_m2c, inst.R_m2c)
-        trans = float(np.linalg.norm(pose.t_m2c - inst.t_m2c))
+        rot = rotation_angle_deg(pose.R_m2c, R_sym)
+        trans = float(np.linalg.norm(pose.t_m2c - t_sym))
         detected = region_contains_object(pose.region, inst)
     return InstanceResult(
         model=model.meta.name,
@@ -281,6 +293,7 @@ def evaluate_frame(
     pts: NDArray[np.float64],
     diameter_mm: float,
     config: EvalConfig,
+    transforms: NDArray[np.float64] = IDENTITY,
 ) -> tuple[list[InstanceResult], list[ResultRow]]:
     """Run ``model`` on one frame and score every instance of its object in it.
 
@@ -315,7 +328,7 @@ def evaluate_frame(
         ]
         assigned = match_poses(poses, targets, model.symmetric, pts)
         results += [
-            score_instance(model, frame, inst, pose, pts, diameter_mm, elapsed, timings)
+            score_instance(model, frame, inst, pose, pts, diameter_mm, elapsed, timings, transforms)
             for inst, pose in zip(targets, assigned, strict=True)
         ]
     return results, rows
@@ -452,6 +465,14 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         if m.meta.obj_id not in dataset.models_info:
             raise EvaluationError(f"model {m.meta.name!r}: object {m.meta.obj_id} is not in the dataset's models")
     pts = {m.meta.obj_id: model_points(dataset.model_path(m.meta.obj_id), config.max_model_points) for m in models}
+    symmetry_transforms = {
+        m.meta.name: (
+            object_symmetry(dataset.models_info[m.meta.obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
+            if m.symmetric
+            else IDENTITY
+        )
+        for m in models
+    }
     all_frames = dataset.frames()
     frames_of = {
         m.meta.name: [f for f in all_frames if any(i.obj_id == m.meta.obj_id for i in f.instances)][: config.limit]
@@ -467,8 +488,10 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         image = dataset.rgb(frame)
         for m in models:
             if key in wanted[m.meta.name]:
-                diameter = dataset.models_info[m.meta.obj_id].diameter_mm
-                res, rws = evaluate_frame(m, frame, image, pts[m.meta.obj_id], diameter, config)
+                info = dataset.models_info[m.meta.obj_id]
+                res, rws = evaluate_frame(
+                    m, frame, image, pts[m.meta.obj_id], info.diameter_mm, config, symmetry_transforms[m.meta.name]
+                )
                 results += res
                 rows += rws
                 n_posed += sum(r.pose is not None for r in res)

@@ -50,7 +50,7 @@ from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from training.evaluate import model_points
 from training.patches import FramePool, corner_reachability
-from training.train import object_symmetry, symmetric_proj_2d_error
+from training.symmetry import object_symmetry
 
 CONFIG_FILE = "config.json"
 SAMPLES_DIR = "samples"
@@ -174,7 +174,7 @@ def symmetric_proj_2d_rate(
 ) -> dict[str, Any]:
     """Fraction of instances of ``obj_id`` whose best-scored pose in ``results_csv`` is within ``threshold_px``.
 
-    The error is :func:`training.train.symmetric_proj_2d_error` (minimum over the symmetric ground
+    The error is :func:`training.metrics.proj_2d_error_sym` (minimum over the symmetric ground
     truths, 360 samples of a continuous symmetry); an instance without a pose is a failure. ``limit``:
     only the first frames showing the object, as ``patchpose eval --limit`` evaluated them.
     """
@@ -199,7 +199,7 @@ def symmetric_proj_2d_rate(
             errors.append(
                 float("inf")
                 if found is None
-                else symmetric_proj_2d_error(found[1], found[2], inst.R_m2c, inst.t_m2c, pts, frame.K, transforms)
+                else metrics.proj_2d_error_sym(found[1], found[2], inst.R_m2c, inst.t_m2c, pts, frame.K, transforms)
             )
     finite = [e for e in errors if np.isfinite(e)]
     return {

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from service.geometry import project, transform
+from training.symmetry import compose_pose
 
 FloatArray = NDArray[np.float64]
 
@@ -67,6 +68,39 @@ def proj_2d_error(
     uv_est = project(pts, K, R_est, t_est)
     uv_gt = project(pts, K, R_gt, t_gt)
     return float(np.linalg.norm(uv_est - uv_gt, axis=1).mean())
+
+
+def closest_symmetric_pose(
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    K: ArrayLike,
+    transforms: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Of the ground-truth poses equivalent under the object's symmetries, ``gt ∘ S`` for ``S`` in
+    ``transforms`` (M, 4, 4) (identity included), the one closest to the estimate in 2D reprojection.
+
+    A symmetric object's pose is only defined up to its symmetries (the network predicts a canonical
+    one), so 2D, rotation and translation errors are measured against this pose.
+    """
+    candidates = [compose_pose(R_gt, t_gt, S) for S in np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4)]
+    errors = [proj_2d_error(R_est, t_est, R, t, pts, K) for R, t in candidates]
+    return candidates[int(np.argmin(errors))]
+
+
+def proj_2d_error_sym(
+    R_est: ArrayLike,
+    t_est: ArrayLike,
+    R_gt: ArrayLike,
+    t_gt: ArrayLike,
+    pts: ArrayLike,
+    K: ArrayLike,
+    transforms: NDArray[np.float64],
+) -> float:
+    """2D reprojection error (px) against :func:`closest_symmetric_pose` (the minimum over ``gt ∘ S``)."""
+    return proj_2d_error(R_est, t_est, *closest_symmetric_pose(R_est, t_est, R_gt, t_gt, pts, K, transforms), pts, K)
 
 
 def add(R_est: ArrayLike, t_est: ArrayLike, R_gt: ArrayLike, t_gt: ArrayLike, pts: ArrayLike) -> float:

@@ -30,6 +30,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from training.bop import ObjectInfo
+
 FloatArray = NDArray[np.float64]
 
 REFERENCE_VIEW = np.array([0.31, 0.52, 0.79]) / np.linalg.norm([0.31, 0.52, 0.79])
@@ -196,3 +198,10 @@ def canonical_pose(R_m2c: ArrayLike, t_m2c: ArrayLike, sym: ObjectSymmetry) -> t
     if best is None:
         raise SymmetryError("the symmetry group is empty")
     return best
+
+
+def object_symmetry(info: ObjectInfo) -> ObjectSymmetry:
+    """The object's symmetries from ``models_info``, views measured from its box centre."""
+    return ObjectSymmetry.from_models_info(
+        info.symmetries_discrete, info.symmetries_continuous, info.min_xyz + info.size_xyz / 2.0
+    )

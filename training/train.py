@@ -64,7 +64,7 @@ from training.patches import (
     SamplingConfig,
     load_background_photos,
 )
-from training.symmetry import ObjectSymmetry, compose_pose
+from training.symmetry import ObjectSymmetry, object_symmetry
 
 TRAIN_LOG = "train_log.csv"
 VAL_LOG = "val_log.jsonl"
@@ -141,13 +141,6 @@ def init_distributed() -> DistContext:
 
 # --------------------------------------------------------------------------------------------------
 # the model's self-description
-
-
-def object_symmetry(info: ObjectInfo) -> ObjectSymmetry:
-    """The object's symmetries from ``models_info``, views measured from its box centre."""
-    return ObjectSymmetry.from_models_info(
-        info.symmetries_discrete, info.symmetries_continuous, info.min_xyz + info.size_xyz / 2.0
-    )
 
 
 def model_metadata(
@@ -253,19 +246,6 @@ def torch_predict(net: PatchHeatmapNet, device: torch.device) -> Predict:
     return predict
 
 
-def symmetric_proj_2d_error(
-    R_est: NDArray[np.float64],
-    t_est: NDArray[np.float64],
-    R_gt: NDArray[np.float64],
-    t_gt: NDArray[np.float64],
-    pts: NDArray[np.float64],
-    K: NDArray[np.float64],
-    transforms: NDArray[np.float64],
-) -> float:
-    """2D reprojection error (px) minimised over the symmetric ground-truth poses ``gt ∘ S`` (S in ``transforms``)."""
-    return min(metrics.proj_2d_error(R_est, t_est, *compose_pose(R_gt, t_gt, S), pts, K) for S in transforms)
-
-
 def validate(
     predict: Predict,
     meta: ModelMetadata,
@@ -288,7 +268,7 @@ def validate(
             rel3d.append(float("inf"))
             continue
         p = poses[0]
-        proj.append(symmetric_proj_2d_error(p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts, f.K, transforms))
+        proj.append(metrics.proj_2d_error_sym(p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts, f.K, transforms))
         rel3d.append(metrics.adi_or_add(symmetric, p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts) / meta.diameter_mm)
     finite = [e for e in proj if math.isfinite(e)]
     return {

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from service.geometry import K_from_intrinsics, look_at_R_m2c, quat_wxyz_to_R
+from training import metrics
 from training.metrics import (
     accuracy,
     accuracy_curve,
@@ -16,6 +17,7 @@ from training.metrics import (
     auc_adds,
     proj_2d_error,
 )
+from training.symmetry import ObjectSymmetry, axis_angle_R, compose_pose
 
 K = K_from_intrinsics(572.4, 573.6, 325.3, 242.0)
 R_GT = look_at_R_m2c((300.0, -400.0, 250.0))
@@ -164,3 +166,16 @@ def test_auc_is_the_area_under_the_accuracy_curve() -> None:
     taus = np.linspace(0.0, 100.0, 200_001)
     area = np.trapezoid(accuracy_curve(errors, taus), taus) / 100.0
     assert auc_adds(errors) == pytest.approx(area, abs=1e-4)
+
+
+def test_symmetric_2d_error_ignores_rotation_about_the_axis() -> None:
+    K = K_from_intrinsics(572.0, 572.0, 320.0, 240.0)
+    R = look_at_R_m2c([0.4, -0.6, 0.7])
+    t = np.array([0.0, 0.0, 800.0])
+    pts = np.random.default_rng(0).uniform(-40, 40, (200, 3))
+    sym = ObjectSymmetry.from_models_info([], [{"axis": [0, 0, 1], "offset": [0, 0, 0]}], (0, 0, 0))
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_R([0, 0, 1], np.radians(50))
+    R2, t2 = compose_pose(R, t, T)
+    assert metrics.proj_2d_error_sym(R2, t2, R, t, pts, K, sym.transforms(72)) < 1e-6
+    assert metrics.proj_2d_error_sym(R2, t2, R, t, pts, K, ObjectSymmetry.none().transforms()) > 5.0

@@ -6,10 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.geometry import K_from_intrinsics, look_at_R_m2c
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
-from training.symmetry import ObjectSymmetry, axis_angle_R, compose_pose
-from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main, symmetric_proj_2d_error
+from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main
 
 from .fake_bop import OBJ_ID, write_fake_bop
 
@@ -53,16 +51,3 @@ def test_train_writes_checkpoint_logs_and_resumes(tmp_path: Path) -> None:
     resumed = load_checkpoint(out / CHECKPOINT_FILE)
     assert resumed.iteration == 5
     assert any(not np.array_equal(resumed.model[k], ckpt.model[k]) for k in ckpt.model)
-
-
-def test_symmetric_2d_error_ignores_rotation_about_the_axis() -> None:
-    K = K_from_intrinsics(572.0, 572.0, 320.0, 240.0)
-    R = look_at_R_m2c([0.4, -0.6, 0.7])
-    t = np.array([0.0, 0.0, 800.0])
-    pts = np.random.default_rng(0).uniform(-40, 40, (200, 3))
-    sym = ObjectSymmetry.from_models_info([], [{"axis": [0, 0, 1], "offset": [0, 0, 0]}], (0, 0, 0))
-    T = np.eye(4)
-    T[:3, :3] = axis_angle_R([0, 0, 1], np.radians(50))
-    R2, t2 = compose_pose(R, t, T)
-    assert symmetric_proj_2d_error(R2, t2, R, t, pts, K, sym.transforms(72)) < 1e-6
-    assert symmetric_proj_2d_error(R2, t2, R, t, pts, K, ObjectSymmetry.none().transforms()) > 5.0
