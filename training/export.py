@@ -49,6 +49,7 @@ from training import metrics
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, load_checkpoint
 from training.evaluate import model_points
+from training.mesh import mesh_files
 from training.patches import FramePool, corner_reachability
 from training.symmetry import object_symmetry
 
@@ -279,7 +280,8 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
     export_onnx(ckpt, meta, onnx_path, opset)
-    shutil.copyfile(mesh, out_dir / mesh.name)
+    for f in mesh_files(mesh):  # the mesh and its textures
+        shutil.copyfile(f, out_dir / f.name)
     for log in RUN_LOGS:  # the training run's logs travel with the model
         if (Path(ckpt_path).parent / log).is_file():
             shutil.copyfile(Path(ckpt_path).parent / log, out_dir / log)

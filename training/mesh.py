@@ -212,3 +212,18 @@ def save_ply(mesh: Mesh, path: Path) -> None:
         f.write(("\n".join(header) + "\n").encode("ascii"))
         f.write(vert.tobytes())
         f.write(face.tobytes())
+
+
+def mesh_files(path: Path) -> list[Path]:
+    """The mesh file and the texture images it names (PLY ``comment TextureFile``), which must travel with it."""
+    path = Path(path)
+    files = [path]
+    if path.suffix.lower() == ".ply":
+        with path.open("rb") as f:
+            for raw in f:
+                line = raw.decode("ascii", errors="replace").strip()
+                if line == "end_header":
+                    break
+                if line.startswith("comment TextureFile "):
+                    files.append(path.parent / line.split(" ", 2)[2])
+    return files

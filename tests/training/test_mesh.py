@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from training.demo_objects import demo_mesh_path
-from training.mesh import MeshError, load_mesh, mesh_from_arrays, sample_texture, save_ply
+from training.mesh import MeshError, load_mesh, mesh_files, mesh_from_arrays, sample_texture, save_ply
 
 
 def test_load_ply_with_vertex_colours() -> None:
@@ -82,3 +82,13 @@ def test_mesh_without_colour_is_an_error(tmp_path: Path) -> None:
         load_mesh(path)
     with pytest.raises(MeshError):
         mesh_from_arrays(np.zeros((3, 3)), np.array([[0, 1, 2]]))
+
+
+@pytest.mark.parametrize(("name", "textured"), [("duck", False), ("box", True)])
+def test_mesh_files_lists_the_texture_a_ply_names(tmp_path: Path, name: str, textured: bool) -> None:
+    path = tmp_path / "obj_000001.ply"
+    save_ply(load_mesh(demo_mesh_path(name)), path)
+    files = mesh_files(path)
+    assert files[0] == path
+    assert [f.name for f in files[1:]] == (["obj_000001.png"] if textured else [])
+    assert all(f.is_file() for f in files)
