@@ -18,9 +18,10 @@ from service.estimator import (
 from service.geometry import bbox_corners, diameter, project, quat_wxyz_to_R, rotation_angle_deg
 from service.grid import HeatmapGrid
 from service.heatmaps import UnknownAggregationError
-from service.metadata import CameraIntrinsics, ModelMetadata
+from service.metadata import ModelMetadata
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig
+from tests.onnx_fixture import fixture_metadata
 
 W, H = 640, 480
 MEAN = (0.485, 0.456, 0.406)
@@ -30,21 +31,14 @@ STD = (0.229, 0.224, 0.225)
 def linemod_meta() -> ModelMetadata:
     """A LineMOD-like model: 120 x 90 x 80 mm box, 64x64 heatmaps at 4 px per cell, 32 px patches."""
     corners = bbox_corners((-60.0, -45.0, -40.0), (60.0, 45.0, 40.0))
-    return ModelMetadata(
-        name="box",
-        obj_id=1,
+    return fixture_metadata(
+        "box",
         architecture="oracle",
-        patch_size=32,
         mean=MEAN,
         std=STD,
-        heatmap_height=64,
-        heatmap_width=64,
-        heatmap_scale_px=4,
         sigma_px=4.0,
         corners_3d_mm=tuple((float(a), float(b), float(c)) for a, b, c in corners),
         diameter_mm=diameter(corners),
-        camera=CameraIntrinsics(fx=572.4114, fy=573.57043, cx=325.2611, cy=242.04899, width=W, height=H),
-        region_size_px=160,
     )
 
 

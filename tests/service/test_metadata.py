@@ -8,26 +8,17 @@ import numpy as np
 import pytest
 
 from service.geometry import CORNER_ORDER, bbox_corners, diameter
-from service.metadata import PREFIX, CameraIntrinsics, MetadataError, ModelMetadata
+from service.metadata import PREFIX, MetadataError, ModelMetadata
+from tests.onnx_fixture import fixture_metadata
 
 
 def linemod_meta() -> ModelMetadata:
+    """The fixture model's metadata with a 120 x 90 x 80 mm box and a (trivial) discrete symmetry."""
     corners = bbox_corners((-60.0, -45.0, -40.0), (60.0, 45.0, 40.0))
-    return ModelMetadata(
-        name="box",
-        obj_id=1,
-        architecture="test",
-        patch_size=32,
-        mean=(0.485, 0.456, 0.406),
-        std=(0.229, 0.224, 0.225),
-        heatmap_height=64,
-        heatmap_width=64,
-        heatmap_scale_px=4,
-        sigma_px=4.0,
+    return fixture_metadata(
+        "box",
         corners_3d_mm=tuple((float(a), float(b), float(c)) for a, b, c in corners),
         diameter_mm=diameter(corners),
-        camera=CameraIntrinsics(fx=572.4114, fy=573.57043, cx=325.2611, cy=242.04899, width=640, height=480),
-        region_size_px=160,
         symmetry="discrete",
         symmetries_discrete=(tuple(float(v) for v in np.eye(4).ravel()),),
     )
