@@ -29,7 +29,6 @@ The ONNX graph is traced with ``torch.onnx.export(..., dynamo=False)`` and check
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 import sys
@@ -41,14 +40,11 @@ from typing import Any
 import numpy as np
 import onnx
 import torch
-from numpy.typing import NDArray
 
 from service.metadata import ModelMetadata
 from service.model import MODEL_FILE, OnnxModel
-from training import metrics
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, load_checkpoint
-from training.evaluate import model_points
 from training.mesh import mesh_files
 from training.patches import FramePool, corner_reachability
 from training.symmetry import object_symmetry
@@ -165,51 +161,6 @@ def write_samples(out_dir: Path, obj_id: int, sources: Sequence[tuple[Path, str,
     return path
 
 
-def symmetric_proj_2d_rate(
-    results_csv: Path,
-    dataset: BopDataset,
-    obj_id: int,
-    pts: NDArray[np.float64],
-    threshold_px: float,
-    limit: int | None = None,
-) -> dict[str, Any]:
-    """Fraction of instances of ``obj_id`` whose best-scored pose in ``results_csv`` is within ``threshold_px``.
-
-    The error is :func:`training.metrics.proj_2d_error_sym` (minimum over the symmetric ground
-    truths, 360 samples of a continuous symmetry); an instance without a pose is a failure. ``limit``:
-    only the first frames showing the object, as ``patchpose eval --limit`` evaluated them.
-    """
-    best: dict[tuple[int, int], tuple[float, NDArray[np.float64], NDArray[np.float64]]] = {}
-    with Path(results_csv).open() as f:
-        for row in csv.DictReader(f):
-            if int(row["obj_id"]) != obj_id:
-                continue
-            key = (int(row["scene_id"]), int(row["im_id"]))
-            score = float(row["score"])
-            if key not in best or score > best[key][0]:
-                R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
-                t = np.array([float(v) for v in row["t"].split()])
-                best[key] = (score, R, t)
-    info = dataset.models_info[obj_id]
-    transforms = object_symmetry(info).transforms(num_continuous=360)
-    errors = []
-    frames = [f for f in dataset.frames() if any(i.obj_id == obj_id for i in f.instances)][:limit]
-    for frame in frames:
-        for inst in (i for i in frame.instances if i.obj_id == obj_id):
-            found = best.get((frame.scene_id, frame.im_id))
-            errors.append(
-                float("inf")
-                if found is None
-                else metrics.proj_2d_error_sym(found[1], found[2], inst.R_m2c, inst.t_m2c, pts, frame.K, transforms)
-            )
-    finite = [e for e in errors if np.isfinite(e)]
-    return {
-        "n_instances": len(errors),
-        "proj_2d_5px_symmetric": metrics.accuracy(errors, threshold_px),
-        "median_proj_2d_px_symmetric": float(np.median(finite)) if finite else None,
-    }
-
-
 def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str]]) -> Path:
     """``out_dir/validation.json`` from ``patchpose eval`` outputs ``(label, eval_dir, bop_root, split)``."""
     meta = OnnxModel.load(Path(out_dir) / MODEL_FILE).meta
@@ -217,28 +168,18 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
         "model": meta.name,
         "note": (
             "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX); "
-            "rates are fractions; proj_2d_5px_symmetric: 2D error minimised over the object's symmetries"
+            "rates are fractions; for symmetric objects the 2D error is against the closest symmetric ground truth"
         ),
     }
     for label, eval_dir, root, split in reports:
         report = json.loads((Path(eval_dir) / "metrics.json").read_text())
         if meta.name not in report["objects"]:
             raise ExportError(f"{eval_dir}/metrics.json has no results for {meta.name!r}")
-        ds = BopDataset(root, split)
-        pts = model_points(ds.model_path(meta.obj_id), 2000)
         obj = report["objects"][meta.name]
         out[label] = {
             "dataset": f"{Path(root).name}/{split}",
             "summary": obj["summary"],
             "by_occlusion": obj["by_occlusion"],
-            **symmetric_proj_2d_rate(
-                Path(eval_dir) / "results.csv",
-                ds,
-                meta.obj_id,
-                pts,
-                metrics.PROJ_2D_THRESHOLD_PX,
-                report["config"]["limit"],
-            ),
         }
     path = Path(out_dir) / VALIDATION_FILE
     path.write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")

@@ -71,11 +71,18 @@ def box_silhouette(R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np
     return mask.astype(bool)
 
 
+HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
+"""The fixture box, centred on its origin, maps onto itself under a half turn about z."""
+
+
 def write_tiny_bop(root: Path) -> BopDataset:
-    """One scene of 4 frames of the fixture box: a bright silhouette on black, the last two partly occluded."""
+    """One scene of 4 frames of the fixture box: a bright silhouette on black, the last two partly occluded.
+
+    ``models_info`` declares the box's half-turn symmetry; only models whose metadata says so use it.
+    """
     half = np.asarray(BOX_HALF_EXTENTS_MM)
     writer = BopWriter(root, "test")
-    info = ObjectInfo(OBJ_ID, float(np.linalg.norm(2 * half)), -half, 2 * half)
+    info = ObjectInfo(OBJ_ID, float(np.linalg.norm(2 * half)), -half, 2 * half, symmetries_discrete=(HALF_TURN_Z,))
     writer.write_models_info({OBJ_ID: info})
     write_box_ply(writer.model_path(OBJ_ID), fixture_metadata())
     annotations = []
@@ -199,7 +206,7 @@ def test_occlusion_bins_cover_visibility_without_overlap(visib_fract: float, nam
 
 def test_symmetric_object_is_scored_with_adi(dataset: BopDataset) -> None:
     # The box centred on its origin maps onto itself under a half turn about z: ADI 0, ADD large.
-    half_turn = np.diag([-1.0, -1.0, 1.0])
+    half_turn = HALF_TURN_Z[:3, :3]
     sym = fixture_metadata(symmetry="discrete")
     ev_sym = evaluate_models(dataset, [oracle_model(dataset, meta=sym, R_offset=half_turn)], quiet())
     ev_none = evaluate_models(dataset, [oracle_model(dataset, R_offset=half_turn)], quiet())
@@ -210,6 +217,12 @@ def test_symmetric_object_is_scored_with_adi(dataset: BopDataset) -> None:
     assert s_none["add_adi_10pct"] == pytest.approx(0.0)
     assert s_none["errors"]["add_mm"]["mean"] > 50.0
     assert s_sym["auc_adds_10cm"] == s_none["auc_adds_10cm"] == pytest.approx(1.0)  # ADD-S ignores symmetry flags
+    # 2D, rotation and translation errors are against the closest symmetric ground truth: exact here
+    assert s_sym["proj_2d_5px"] == pytest.approx(1.0)
+    assert s_sym["errors"]["proj_2d_px"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    assert s_sym["errors"]["rot_deg"]["mean"] == pytest.approx(0.0, abs=1e-3)
+    assert s_none["proj_2d_5px"] == pytest.approx(0.0)
+    assert s_none["errors"]["rot_deg"]["mean"] == pytest.approx(180.0, abs=1e-3)
 
 
 def test_estimator_gets_the_frame_camera_patches_and_reproducible_seeds(dataset: BopDataset) -> None:

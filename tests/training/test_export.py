@@ -10,7 +10,7 @@ from service.metadata import CameraIntrinsics, ModelMetadata
 from service.model import OnnxModel
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from training.export import CONFIG_FILE, ExportError, export, main, symmetric_proj_2d_rate, write_samples
+from training.export import CONFIG_FILE, ExportError, export, main, write_samples
 from training.network import PatchHeatmapNet, preset
 from training.train import model_metadata
 
@@ -85,23 +85,3 @@ def test_samples_copy_images_and_ground_truth(tmp_path: Path) -> None:
     assert (gt_path.parent / "bop_test_000000_000001.png").read_bytes() == ds.rgb_path(frame).read_bytes()
     with pytest.raises(ExportError, match="only 3"):
         write_samples(tmp_path / "model", OBJ_ID, [(root, "test", 5)])
-
-
-def test_symmetric_rate_from_results_csv(tmp_path: Path) -> None:
-    root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=3)
-    ds = BopDataset(root, "test")
-    frames = ds.frames()
-    rows = [("scene_id", "im_id", "obj_id", "score", "R", "t", "time")]
-    for k, f in enumerate(frames[:2]):  # the third image gets no pose: a failure
-        inst = f.instances[0]
-        t = inst.t_m2c + (np.array([0.0, 0.0, 0.0]) if k == 0 else np.array([30.0, 0.0, 0.0]))
-        rows.append(
-            (f.scene_id, f.im_id, OBJ_ID, 0.9, " ".join(map(str, inst.R_m2c.reshape(9))), " ".join(map(str, t)), 0.1)
-        )
-        rows.append((f.scene_id, f.im_id, OBJ_ID, 0.1, " ".join(map(str, np.eye(3).reshape(9))), "0 0 900", 0.1))
-    csv_path = tmp_path / "results.csv"
-    csv_path.write_text("\n".join(",".join(map(str, r)) for r in rows) + "\n")
-    pts = np.random.default_rng(0).uniform(-20, 20, (100, 3))
-    res = symmetric_proj_2d_rate(csv_path, ds, OBJ_ID, pts, 5.0)
-    assert res["n_instances"] == 3
-    assert res["proj_2d_5px_symmetric"] == pytest.approx(1 / 3)  # exact, 30 mm off (~14 px), missing
