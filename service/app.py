@@ -93,6 +93,11 @@ class ModelRegistry:
             for path in files:
                 model = OnnxModel.load(path, intra_op_threads=s.intra_op_threads)
                 name = model.meta.name
+                if model.meta.family != "patch-heatmap":
+                    raise ModelLoadError(
+                        f"{path}: a {model.meta.family} network (a benchmark baseline) is not served; "
+                        "keep baselines out of the models directory"
+                    )
                 if name in served:
                     raise ModelLoadError(f"{path}: model name {name!r} is also used by {served[name].model.path}")
                 model.warm_up(s.warmup_batch_sizes)

@@ -12,13 +12,18 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "synth": ("training.synth", "main", "render a synthetic BOP dataset of one object"),
     "train": ("training.train", "main", "train one object's patch-heatmap network"),
     "export": ("training.export", "main", "export a checkpoint to ONNX with metadata"),
+    "train-baseline": ("training.baselines.train", "main", "train a holistic baseline (BB8 or CPM) of one object"),
+    "export-baseline": ("training.baselines.export", "main", "export a baseline checkpoint to ONNX with metadata"),
     "eval": ("training.evaluate", "main", "evaluate models on a BOP split (results.csv, metrics.json)"),
+    "suite": ("training.suite", "main", "generate the versioned occlusion benchmark test suite (BOP)"),
+    "plot-curves": ("training.plots", "main", "overlay the accuracy curves of several evaluations in one PNG"),
 }
 
 
 def usage() -> str:
     lines = ["usage: patchpose COMMAND [ARGS...]", "", "commands:"]
-    lines += [f"  {name:<8} {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
+    width = max(map(len, SUBCOMMANDS))
+    lines += [f"  {name:<{width}} {help_}" for name, (_, _, help_) in SUBCOMMANDS.items()]
     lines += ["", "patchpose COMMAND --help shows a command's arguments."]
     return "\n".join(lines)
 

@@ -32,6 +32,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,6 +106,25 @@ class Timings:
     pnp_ms: float = 0.0
 
 
+class Estimator(Protocol):
+    """Pose estimation on one image (:class:`PoseEstimator`, ``service.holistic.HolisticEstimator``).
+
+    Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (default: the model's camera), in
+    ``region`` or, without one, in up to ``max_instances`` detected regions; ``seed`` makes sampling and
+    RANSAC reproducible; ``num_patches`` overrides the configured patch count (where patches apply).
+    """
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+    ) -> tuple[list[PoseResult], Timings]: ...
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Run-time knobs of the estimator (nothing about the model: that is in its metadata).
@@ -165,7 +185,7 @@ class PoseEstimator:
         self, image_rgb: NDArray[np.uint8], max_instances: int | None = None, timings: Timings | None = None
     ) -> list[Detection]:
         """Detections in ``image_rgb`` (H, W, 3) uint8, best first, at most ``max_instances``."""
-        _check_image(image_rgb)
+        check_image(image_rgb)
         t = timings if timings is not None else Timings()
         t0 = time.perf_counter()
         infer = 0.0
@@ -213,13 +233,20 @@ class PoseEstimator:
         num_patches: int | None = None,
         seed: int | None = None,
         max_instances: int | None = None,
+        centres: NDArray[np.int64] | None = None,
     ) -> tuple[list[PoseResult], Timings]:
         """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (default: the model's camera).
 
         Detection picks the regions unless ``region`` is given; ``seed`` makes patch sampling (and
         RANSAC) reproducible. Regions whose PnP fails are dropped, so the list may be empty.
+        ``centres`` (N, 2) ``(x, y)`` px, lattice points inside the image, replace the ``num_patches``
+        random centres in ``region`` (which it needs, to label the pose): a seam for sampling ablations
+        such as :func:`service.sampling.mask_centres`.
         """
-        _check_image(image_rgb)
+        check_image(image_rgb)
+        H, W = image_rgb.shape[:2]
+        if centres is not None:
+            self._check_centres(centres, region, (W, H))
         timings = Timings()
         Km = self.meta.camera.K() if K is None else np.asarray(K, dtype=np.float64).reshape(3, 3)
         n = self.config.num_patches if num_patches is None else num_patches
@@ -229,47 +256,79 @@ class PoseEstimator:
             else [d.region for d in self.detect(image_rgb, max_instances=max_instances, timings=timings)]
         )
         rng = np.random.default_rng(seed)
-        H, W = image_rgb.shape[:2]
         results = []
         for reg in regions:
             ti = time.perf_counter()
-            centres = random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng)
-            hm = self._heatmaps(image_rgb, centres)
+            if centres is None:
+                patch_centres = random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng)
+            else:
+                patch_centres = np.asarray(centres, dtype=np.int64)
+            hm = self._heatmaps(image_rgb, patch_centres)
             timings.infer_ms += (time.perf_counter() - ti) * 1e3
 
             ta = time.perf_counter()
             if not np.isfinite(hm).all():
                 raise PredictOutputError("predict returned non-finite heatmaps")
-            canvas = Canvas.covering(centres, self.grid)
-            agg = self._aggregate(hm, canvas.placement(centres, self.grid), canvas.shape)
+            canvas = Canvas.covering(patch_centres, self.grid)
+            agg = self._aggregate(hm, canvas.placement(patch_centres, self.grid), canvas.shape)
             peaks = find_peaks(agg, canvas)
             mass = peak_mass(agg, peaks, self._score_radius)
             score = float(np.clip(mass / self._ideal_mass, 0.0, 1.0).mean())
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
 
-            tp = time.perf_counter()
-            try:
-                pose = solve_pnp(
-                    self.meta.corners_3d(), peaks.xy, Km, self.config.pnp, seed=int(rng.integers(0, 2**31 - 1))
-                )
-            except PnPError:
-                pose = None
-            timings.pnp_ms += (time.perf_counter() - tp) * 1e3
-            if pose is None:
-                continue
-            results.append(
-                PoseResult(
-                    R_m2c=pose.R_m2c,
-                    t_m2c=pose.t_m2c,
-                    corners_2d=peaks.xy,
-                    score=score,
-                    inliers=int(pose.inliers.sum()),
-                    region=reg,
-                )
-            )
+            pose = pose_from_corners(self.meta.corners_3d(), peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
+            if pose is not None:
+                results.append(pose)
         return results, timings
 
+    def _check_centres(self, centres: NDArray[np.int64], region: Region | None, image_wh: tuple[int, int]) -> None:
+        """Reject given patch centres that are not (N >= 1, 2) lattice points inside the image, or lack a region."""
+        if region is None:
+            raise ValueError("given patch centres need a region")
+        c = np.asarray(centres)
+        if c.ndim != 2 or c.shape[1] != 2 or len(c) == 0:
+            raise ValueError(f"expected patch centres of shape (N >= 1, 2), got {c.shape}")
+        W, H = image_wh
+        if not np.array_equal(self.grid.snap(c), c):
+            raise ValueError(f"patch centres must be multiples of the heatmap scale {self.grid.scale_px}px")
+        if (c < 0).any() or (c[:, 0] >= W).any() or (c[:, 1] >= H).any():
+            raise ValueError(f"patch centres must lie inside the {W}x{H} image")
 
-def _check_image(image_rgb: NDArray[np.uint8]) -> None:
+
+def pose_from_corners(
+    corners_3d: NDArray[np.float64],
+    corners_2d: NDArray[np.float64],
+    K: NDArray[np.float64],
+    pnp: PnPConfig,
+    rng: np.random.Generator,
+    timings: Timings,
+    region: Region,
+    score: float | None = None,
+) -> PoseResult | None:
+    """PnP + RANSAC (:func:`service.pnp.solve_pnp`) on the 8 corners ``corners_2d`` (8, 2) px of ``region``.
+
+    The RANSAC seed is drawn from ``rng``; the time goes to ``timings.pnp_ms``. ``None`` when PnP fails.
+    ``score`` defaults to the fraction of the corners PnP keeps as inliers (a network without confidence).
+    """
+    tp = time.perf_counter()
+    try:
+        pose = solve_pnp(corners_3d, corners_2d, K, pnp, seed=int(rng.integers(0, 2**31 - 1)))
+    except PnPError:
+        pose = None
+    timings.pnp_ms += (time.perf_counter() - tp) * 1e3
+    if pose is None:
+        return None
+    return PoseResult(
+        R_m2c=pose.R_m2c,
+        t_m2c=pose.t_m2c,
+        corners_2d=corners_2d,
+        score=float(pose.inliers.mean()) if score is None else score,
+        inliers=int(pose.inliers.sum()),
+        region=region,
+    )
+
+
+def check_image(image_rgb: NDArray[np.uint8]) -> None:
+    """Reject anything but an ``(H, W, 3)`` uint8 RGB image (``ValueError``)."""
     if image_rgb.ndim != 3 or image_rgb.shape[2] != 3 or image_rgb.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image_rgb.shape} {image_rgb.dtype}")

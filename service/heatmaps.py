@@ -8,6 +8,12 @@ by an *aggregation rule*, looked up by name in :data:`AGGREGATION_RULES`:
 * ``"mean"``: the sum over patches divided by the number of patches ``N`` (cells a patch's heatmap
   does not cover count as 0 for it). Same argmax as the paper's sum (section 4.2); the division keeps
   the canvas in "probability per cell" units whatever ``N``.
+* ``"geometric"``: the geometric mean in log space (the paper's "future work"): each patch's map is
+  read as a likelihood ratio against the uniform map ``u = 1 / (h w)``, floored at
+  ``GEOMETRIC_FLOOR * u`` so one patch can lower a cell by at most ``log(1 / GEOMETRIC_FLOOR)``;
+  cells a patch does not cover get ratio 1 from it (no evidence). The canvas is
+  ``u * exp(mean_n log(max(h_n, floor) / u))``: where the mean multiplies evidence only where every
+  patch agrees a little, the product intersects the patches' broad, position-ambiguous blobs.
 
 A rule receives the whole stack ``(N, 8, h, w)`` and the placements, not running sums, so robust
 rules that need every contribution of a cell (trimmed mean, median, geometric mean in log space)
@@ -108,7 +114,30 @@ def aggregate_mean(
     return out
 
 
-AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType({"mean": aggregate_mean})
+GEOMETRIC_FLOOR = 0.05
+"""Floor of a patch's heatmap, as a fraction of the uniform value, in the ``"geometric"`` rule."""
+
+
+def aggregate_geometric(
+    heatmaps: NDArray[np.float32], placement: NDArray[np.int64], canvas_shape: tuple[int, int]
+) -> NDArray[np.float32]:
+    """The ``"geometric"`` rule: ``u * exp(mean_n log(max(h_n, GEOMETRIC_FLOOR u) / u))``, ``u = 1 / (h w)``.
+
+    Cells outside a patch's heatmap contribute ``log 1 = 0`` for it; ``N >= 1``.
+    """
+    if len(heatmaps) == 0:
+        raise ValueError("the geometric mean of no heatmaps is undefined")
+    h, w = heatmaps.shape[-2:]
+    uniform = np.float32(1.0 / (h * w))
+    log_ratio = np.log(np.maximum(np.asarray(heatmaps, dtype=np.float32), GEOMETRIC_FLOOR * uniform) / uniform)
+    out = accumulate_sum(log_ratio, placement, canvas_shape)
+    out *= np.float32(1.0 / len(heatmaps))
+    return (uniform * np.exp(out)).astype(np.float32)
+
+
+AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType(
+    {"mean": aggregate_mean, "geometric": aggregate_geometric}
+)
 """Registered aggregation rules by name (read-only; add robust rules here)."""
 
 

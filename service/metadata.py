@@ -3,6 +3,21 @@
 Every field is stored in the ONNX file's ``metadata_props`` under ``patchpose.<field>`` as JSON, so
 the file alone tells the runtime how to cut, normalise and interpret patches. Nothing about a model
 is repeated in the service's settings.
+
+``family`` says what the network computes (files written before the field existed are patch models):
+
+* ``"patch-heatmap"``: f(θ), one ``patch_size`` patch -> 8 heatmaps ``(8, H, W)`` relative to the patch
+  centre, ``heatmap_scale_px`` image px per cell (:mod:`service.estimator`);
+* ``"holistic-heatmap"`` (the CPM baseline): the whole region, resized to ``input_size`` px -> 8 heatmaps
+  ``(8, H, W)`` tiling that input, ``heatmap_scale_px`` *input* px per cell, ``sigma_px`` in input px;
+* ``"holistic-corners"`` (the BB8 baseline): the resized region -> ``(16,)``, the 8 corners in normalised
+  region coordinates (:mod:`service.holistic`); it has no heatmap, so its heatmap fields hold the
+  degenerate grid of one cell covering the input (``1 x 1``, ``heatmap_scale_px == input_size``) and
+  ``sigma_px`` is not used.
+
+Holistic models set ``input_size`` (equal to ``patch_size``, the side of the network's square input, so
+every reader of ``patch_size`` sees the input it feeds) and ``region_size_px`` is the side of the square
+image region that is resized to it.
 """
 
 from __future__ import annotations
@@ -12,12 +27,15 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from service.geometry import CORNER_ORDER, K_from_intrinsics
 
 FORMAT = "patchpose-onnx/1"
 PREFIX = "patchpose."
+
+Family = Literal["patch-heatmap", "holistic-corners", "holistic-heatmap"]
+HOLISTIC_FAMILIES: tuple[Family, ...] = ("holistic-corners", "holistic-heatmap")
 
 
 class MetadataError(ValueError):
@@ -41,7 +59,7 @@ class CameraIntrinsics(BaseModel):
 
 
 class ModelMetadata(BaseModel):
-    """Self-description of one object's patch-heatmap network."""
+    """Self-description of one object's network (a patch-heatmap network or a holistic baseline: ``family``)."""
 
     model_config = ConfigDict(frozen=True)
 
@@ -50,6 +68,10 @@ class ModelMetadata(BaseModel):
     version: str = "1"
     obj_id: int = Field(ge=0, description="BOP object id")
     architecture: str = Field(description="network preset / family that produced the weights")
+    family: Family = Field(default="patch-heatmap", description="what the network computes (module docstring)")
+    input_size: int | None = Field(
+        default=None, gt=0, description="holistic models: side (px) of the network input the region is resized to"
+    )
     input_name: str = "patches"
     output_name: str = "heatmaps"
     patch_size: int = Field(gt=0)
@@ -59,7 +81,7 @@ class ModelMetadata(BaseModel):
     std: tuple[float, float, float]
     heatmap_height: int = Field(gt=0)
     heatmap_width: int = Field(gt=0)
-    heatmap_scale_px: int = Field(gt=0, description="image pixels per heatmap cell")
+    heatmap_scale_px: int = Field(gt=0, description="image pixels per heatmap cell (holistic: input pixels)")
     heatmap_units: Literal["probability per cell"] = "probability per cell"
     sigma_px: float = Field(gt=0)
     num_corners: Literal[8] = 8
@@ -80,6 +102,28 @@ class ModelMetadata(BaseModel):
         if v != CORNER_ORDER:
             raise ValueError(f"model uses an unknown corner order: {v!r}")
         return v
+
+    @model_validator(mode="after")
+    def _family_geometry(self) -> ModelMetadata:
+        if self.family == "patch-heatmap":
+            if self.input_size is not None:
+                raise ValueError("input_size is a holistic model's field; patch-heatmap models have patch_size")
+            return self
+        if self.input_size is None or self.input_size != self.patch_size:
+            raise ValueError(f"a {self.family} model needs input_size equal to patch_size, got {self.input_size}")
+        cover = (self.heatmap_height * self.heatmap_scale_px, self.heatmap_width * self.heatmap_scale_px)
+        if cover != (self.input_size, self.input_size):
+            raise ValueError(f"the heatmap grid covers {cover} px, not the {self.input_size} px input")
+        if self.family == "holistic-corners" and (self.heatmap_height, self.heatmap_width) != (1, 1):
+            raise ValueError("a holistic-corners model has no heatmap: its grid must be the single 1 x 1 cell")
+        return self
+
+    @property
+    def output_shape(self) -> tuple[int, ...]:
+        """Shape of the network's output for one input: ``(16,)`` for holistic-corners, else ``(8, H, W)``."""
+        if self.family == "holistic-corners":
+            return (2 * self.num_corners,)
+        return (self.num_corners, self.heatmap_height, self.heatmap_width)
 
     def corners_3d(self) -> NDArray[np.float64]:
         """The 8 box corners (8, 3) in mm, model frame, fixed order."""

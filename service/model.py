@@ -34,7 +34,11 @@ def session_options(intra_op_threads: int | None) -> ort.SessionOptions:
 
 @dataclass
 class OnnxModel:
-    """A loaded network. ``predict`` maps patches ``(N, 3, P, P)`` float32 to heatmaps ``(N, 8, H, W)``."""
+    """A loaded network. ``predict`` maps inputs ``(N, 3, P, P)`` float32 to outputs ``(N, *meta.output_shape)``.
+
+    Patch models: patches to heatmaps ``(N, 8, H, W)``; holistic baselines: resized regions to heatmaps or to
+    the ``(N, 16)`` corners (:attr:`service.metadata.ModelMetadata.output_shape`).
+    """
 
     path: Path
     meta: ModelMetadata
@@ -63,7 +67,7 @@ class OnnxModel:
         inputs = {i.name: i.shape for i in self.session.get_inputs()}
         outputs = {o.name: o.shape for o in self.session.get_outputs()}
         want_in = [3, m.patch_size, m.patch_size]
-        want_out = [m.num_corners, m.heatmap_height, m.heatmap_width]
+        want_out = list(m.output_shape)
         if m.input_name not in inputs or list(inputs[m.input_name][1:]) != want_in:
             raise ModelLoadError(f"{self.path}: input {m.input_name!r} is {inputs}, metadata says [N, *{want_in}]")
         if m.output_name not in outputs or list(outputs[m.output_name][1:]) != want_out:
@@ -74,10 +78,10 @@ class OnnxModel:
         return self.path.parent / self.meta.mesh_file if self.meta.mesh_file else None
 
     def predict(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Heatmaps ``(N, 8, H, W)`` for normalised patches ``(N, 3, P, P)``; ``N`` may be 0."""
+        """Outputs ``(N, *meta.output_shape)`` for normalised inputs ``(N, 3, P, P)``; ``N`` may be 0."""
         m = self.meta
         if len(patches) == 0:
-            return np.zeros((0, m.num_corners, m.heatmap_height, m.heatmap_width), dtype=np.float32)
+            return np.zeros((0, *m.output_shape), dtype=np.float32)
         (out,) = self.session.run([m.output_name], {m.input_name: np.ascontiguousarray(patches, np.float32)})
         return np.asarray(out, dtype=np.float32)
 

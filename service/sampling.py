@@ -1,4 +1,4 @@
-"""Patch centres: random in a region, or a sliding window over a frame; always on the heatmap lattice.
+"""Patch centres: random in a region or on a mask, or a sliding window over a frame; always on the heatmap lattice.
 
 Every centre returned here is a lattice point (a multiple of ``HeatmapGrid.scale_px``, via
 ``HeatmapGrid.snap``), so its heatmap translates by whole cells (see :mod:`service.grid`), and lies
@@ -11,6 +11,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.grid import HeatmapGrid
+
+
+class NoLatticePointError(ValueError):
+    """The area to sample holds no lattice point."""
 
 
 def _lattice_range(lo: float, hi: float, scale: int) -> NDArray[np.int64]:
@@ -47,6 +51,27 @@ def random_centres(
     pick = rng.choice(total, size=num, replace=num > total)
     iy, ix = np.divmod(pick, len(xs))
     return grid.snap(np.stack([xs[ix], ys[iy]], axis=1))
+
+
+def mask_centres(mask: NDArray[np.bool_], num: int, grid: HeatmapGrid, rng: np.random.Generator) -> NDArray[np.int64]:
+    """``num`` random lattice centres ``(num, 2)`` ``(x, y)`` px on the true pixels of ``mask`` (H, W).
+
+    Centres are drawn uniformly among the lattice points ``(x, y)`` with ``mask[y, x]``, without
+    replacement while there are enough of them (with replacement otherwise). With the ground-truth
+    visible mask this is the oracle "sampling patches within the object mask" of the paper's
+    supplementary Fig. 2(a). Raises :class:`NoLatticePointError` when no lattice point lies on the mask.
+    """
+    if num <= 0:
+        raise ValueError(f"need a positive number of patches, got {num}")
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"expected an (H, W) mask, got shape {m.shape}")
+    s = grid.scale_px
+    ys, xs = np.nonzero(m[::s, ::s])
+    if len(xs) == 0:
+        raise NoLatticePointError(f"the mask holds no {s}px lattice point")
+    pick = rng.choice(len(xs), size=num, replace=num > len(xs))
+    return np.stack([xs[pick] * s, ys[pick] * s], axis=1).astype(np.int64)
 
 
 def sliding_window_centres(image_wh: tuple[int, int], stride_px: int, grid: HeatmapGrid) -> NDArray[np.int64]:

@@ -11,15 +11,18 @@ A checkpoint is one ``torch.save`` file of plain Python containers and tensors:
 * ``mesh_path``: the object's mesh the export copies beside the ONNX file.
 
 Files are written atomically (temporary file + ``os.replace``) so an interrupted run never leaves a
-truncated checkpoint behind.
+truncated checkpoint behind (:func:`write_payload`, :func:`read_payload`). The fields and their
+layout are :class:`CheckpointFields`'; the holistic baselines' checkpoints (``training.baselines.checkpoint``)
+use it too and add ``family``.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, Protocol, Self, TypeVar
 
 import torch
 
@@ -33,17 +36,59 @@ class CheckpointError(ValueError):
     """A checkpoint file lacks a field or cannot be read."""
 
 
+class NetworkDescription(Protocol):
+    """A network configuration that serialises to a plain dict (``NetworkConfig``, ``HolisticConfig``)."""
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+N = TypeVar("N", bound=NetworkDescription)
+
+
 @dataclass
-class Checkpoint:
-    """Everything needed to resume training or export a model."""
+class CheckpointFields(Generic[N]):
+    """The fields every checkpoint carries (module docstring), ``network`` of the kind's configuration."""
 
     model: dict[str, torch.Tensor]
     optimizer: dict[str, Any] | None
     iteration: int
-    network: NetworkConfig
+    network: N
     train: dict[str, Any]
     meta: ModelMetadata
     mesh_path: str
+
+    def payload(self) -> dict[str, Any]:
+        """The plain ``torch.save`` dict of these fields (``network`` and ``meta`` as JSON-able dicts)."""
+        return {
+            "model": self.model,
+            "optimizer": self.optimizer,
+            "iteration": self.iteration,
+            "network": self.network.to_dict(),
+            "train": self.train,
+            "meta": self.meta.model_dump(mode="json"),
+            "mesh_path": self.mesh_path,
+        }
+
+    @classmethod
+    def from_payload(cls, path: Path, raw: dict[str, Any], network: Callable[[dict[str, Any]], N]) -> Self:
+        """The inverse of :meth:`payload` (``network`` rebuilds the configuration); :class:`CheckpointError`."""
+        try:
+            return cls(
+                model=raw["model"],
+                optimizer=raw["optimizer"],
+                iteration=int(raw["iteration"]),
+                network=network(raw["network"]),
+                train=dict(raw["train"]),
+                meta=ModelMetadata.model_validate(raw["meta"]),
+                mesh_path=str(raw["mesh_path"]),
+            )
+        except KeyError as exc:
+            raise CheckpointError(f"{path}: checkpoint lacks {exc.args[0]!r}") from exc
+
+
+@dataclass
+class Checkpoint(CheckpointFields[NetworkConfig]):
+    """Everything needed to resume training or export a model."""
 
     def build_network(self) -> PatchHeatmapNet:
         """The network with these weights, in eval mode."""
@@ -52,39 +97,36 @@ class Checkpoint:
         return net.eval()
 
 
-def save_checkpoint(path: Path, ckpt: Checkpoint) -> None:
-    """Write ``ckpt`` to ``path`` atomically."""
+def write_payload(path: Path, payload: dict[str, Any]) -> None:
+    """``torch.save`` ``payload`` to ``path`` atomically (temporary file + ``os.replace``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "model": ckpt.model,
-        "optimizer": ckpt.optimizer,
-        "iteration": ckpt.iteration,
-        "network": ckpt.network.to_dict(),
-        "train": ckpt.train,
-        "meta": ckpt.meta.model_dump(mode="json"),
-        "mesh_path": ckpt.mesh_path,
-    }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path) -> Checkpoint:
-    """Read a checkpoint written by :func:`save_checkpoint`; raises :class:`CheckpointError`."""
+def read_payload(path: Path) -> dict[str, Any]:
+    """The dict :func:`write_payload` wrote; raises :class:`CheckpointError` when unreadable."""
     try:
         raw = torch.load(Path(path), map_location="cpu", weights_only=True)
     except (OSError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: cannot read checkpoint: {exc}") from exc
-    try:
-        return Checkpoint(
-            model=raw["model"],
-            optimizer=raw["optimizer"],
-            iteration=int(raw["iteration"]),
-            network=NetworkConfig.from_dict(raw["network"]),
-            train=dict(raw["train"]),
-            meta=ModelMetadata.model_validate(raw["meta"]),
-            mesh_path=str(raw["mesh_path"]),
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{path}: not a checkpoint (a {type(raw).__name__})")
+    return raw
+
+
+def save_checkpoint(path: Path, ckpt: Checkpoint) -> None:
+    """Write ``ckpt`` to ``path`` atomically."""
+    write_payload(path, ckpt.payload())
+
+
+def load_checkpoint(path: Path) -> Checkpoint:
+    """Read a checkpoint written by :func:`save_checkpoint`; raises :class:`CheckpointError`."""
+    raw = read_payload(path)
+    if raw.get("family", "patch-heatmap") != "patch-heatmap":
+        raise CheckpointError(
+            f"{path}: a {raw['family']} baseline checkpoint (training.baselines), not a patch network's"
         )
-    except KeyError as exc:
-        raise CheckpointError(f"{path}: checkpoint lacks {exc.args[0]!r}") from exc
+    return Checkpoint.from_payload(path, raw, NetworkConfig.from_dict)

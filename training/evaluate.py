@@ -20,7 +20,9 @@ Outputs in ``OUT_DIR``:
 * ``metrics.json``: per object and overall (pooled over instances), the summary of :func:`summarise` and
   the same broken down by occlusion (``1 - visib_fract``) bins :data:`OCCLUSION_BINS`. Rates are fractions
   in [0, 1]; mean / median errors are over the instances that received a pose.
-* ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm).
+* ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm), per
+  object and overall, and under ``by_occlusion`` the same per occlusion bin (``None`` for an empty bin);
+  ``--plots`` draws them (:mod:`training.plots`).
 """
 
 from __future__ import annotations
@@ -32,17 +34,20 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Literal
 
 import numpy as np
 import trimesh
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from service.estimator import EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
+from service.estimator import Estimator, EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
 from service.geometry import rotation_angle_deg
+from service.heatmaps import AGGREGATION_RULES
+from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
 from service.metadata import ModelMetadata
 from service.model import OnnxModel, find_model_files
+from service.sampling import NoLatticePointError, mask_centres
 from training import metrics
 from training.bop import BopDataset, Frame, GtInstance
 from training.symmetry import object_symmetry
@@ -50,7 +55,11 @@ from training.symmetry import object_symmetry
 RESULTS_FILE = "results.csv"
 METRICS_FILE = "metrics.json"
 CURVES_FILE = "curves.json"
+PLOT_FILES = ("curves_2d.png", "curves_add.png")
+"""What ``--plots`` writes next to ``curves.json``: 2D and AD{D|I} accuracy curves per occlusion bin."""
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+SAMPLINGS = ("uniform", "mask")
+"""Patch sampling of :class:`EvalConfig`: the service's uniform sampling in the region, or the mask oracle."""
 TIMING_STAGES = ("detect", "infer", "accumulate", "pnp")
 IDENTITY = np.eye(4)[None]
 """The symmetry group of an object without symmetries: (1, 4, 4)."""
@@ -106,20 +115,10 @@ class EvalConfig:
     max_model_points: int = 2000
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     progress: bool = True
-
-
-class Estimator(Protocol):
-    """What the evaluation needs of a pose estimator (:class:`PoseEstimator` is one)."""
-
-    def estimate(
-        self,
-        image_rgb: NDArray[np.uint8],
-        K: NDArray[np.float64] | None = None,
-        region: Region | None = None,
-        num_patches: int | None = None,
-        seed: int | None = None,
-        max_instances: int | None = None,
-    ) -> tuple[list[PoseResult], Timings]: ...
+    sampling: Literal["uniform", "mask"] = "uniform"
+    """``"mask"`` (an oracle ablation, needs ``gt_region`` and :class:`PoseEstimator` models): patch centres
+    uniform on the lattice points of the instance's ground-truth visible mask inside its region
+    (:func:`service.sampling.mask_centres`) instead of uniform in the region."""
 
 
 @dataclass(frozen=True)
@@ -294,34 +293,52 @@ def evaluate_frame(
     diameter_mm: float,
     config: EvalConfig,
     transforms: NDArray[np.float64] = IDENTITY,
+    masks_visib: Sequence[NDArray[np.bool_]] | None = None,
 ) -> tuple[list[InstanceResult], list[ResultRow]]:
     """Run ``model`` on one frame and score every instance of its object in it.
 
     With ``config.gt_region`` each instance gets its own call on its region; an instance without visible
-    pixels then has no region and is a failure without a call.
+    pixels then has no region and is a failure without a call. ``config.sampling == "mask"`` needs
+    ``masks_visib``, the visible masks (H, W) of ``frame.instances`` (same order); an instance whose mask
+    holds no lattice point inside its region is then a failure without a call.
     """
-    instances = [inst for inst in frame.instances if inst.obj_id == model.meta.obj_id]
+    mine = [k for k, inst in enumerate(frame.instances) if inst.obj_id == model.meta.obj_id]
+    instances = [frame.instances[k] for k in mine]
     seed = frame_seed(config.seed, frame)
     results: list[InstanceResult] = []
     rows: list[ResultRow] = []
-    calls: list[tuple[list[GtInstance], Region | None, int]] = [(instances, None, len(instances))]
+    calls: list[tuple[list[GtInstance], Region | None, int, NDArray[np.int64] | None]] = [
+        (instances, None, len(instances), None)
+    ]
     if config.gt_region:
-        calls = [([inst], gt_region(inst, model.meta.region_size_px), 1) for inst in instances if is_visible(inst)]
-        results += [
-            score_instance(model, frame, inst, None, pts, diameter_mm, None, None)
-            for inst in instances
-            if not is_visible(inst)
-        ]
-    for targets, region, max_instances in calls:
+        calls = []
+        for k in mine:
+            inst = frame.instances[k]
+            region = gt_region(inst, model.meta.region_size_px) if is_visible(inst) else None
+            centres = None
+            if region is not None and config.sampling == "mask":
+                if masks_visib is None:
+                    raise EvaluationError("mask sampling needs the instances' visible masks")
+                centres = oracle_centres(model, masks_visib[k], region, config.num_patches, [seed, k])
+            if region is None or (config.sampling == "mask" and centres is None):
+                results.append(score_instance(model, frame, inst, None, pts, diameter_mm, None, None))
+            else:
+                calls.append(([inst], region, 1, centres))
+    for targets, region, max_instances, centres in calls:
         start = time.perf_counter()
-        poses, timings = model.estimator.estimate(
-            image_rgb,
-            K=frame.K,
-            region=region,
-            num_patches=config.num_patches,
-            seed=seed,
-            max_instances=max_instances,
-        )
+        if centres is None:
+            poses, timings = model.estimator.estimate(
+                image_rgb,
+                K=frame.K,
+                region=region,
+                num_patches=config.num_patches,
+                seed=seed,
+                max_instances=max_instances,
+            )
+        else:
+            poses, timings = patch_estimator(model).estimate(
+                image_rgb, K=frame.K, region=region, seed=seed, max_instances=max_instances, centres=centres
+            )
         elapsed = time.perf_counter() - start
         rows += [
             ResultRow(frame.scene_id, frame.im_id, model.meta.obj_id, p.score, p.R_m2c, p.t_m2c, elapsed) for p in poses
@@ -332,6 +349,32 @@ def evaluate_frame(
             for inst, pose in zip(targets, assigned, strict=True)
         ]
     return results, rows
+
+
+def patch_estimator(model: EvalModel) -> PoseEstimator:
+    """The model's estimator as the service's :class:`PoseEstimator` (what patch-sampling ablations need)."""
+    if not isinstance(model.estimator, PoseEstimator):
+        raise EvaluationError(
+            f"model {model.meta.name!r}: mask sampling needs a PoseEstimator, got {type(model.estimator).__name__}"
+        )
+    return model.estimator
+
+
+def oracle_centres(
+    model: EvalModel, mask_visib: NDArray[np.bool_], region: Region, num: int, seed: Sequence[int]
+) -> NDArray[np.int64] | None:
+    """``num`` patch centres (num, 2) px on the visible mask (H, W) inside ``region``
+    (:func:`service.sampling.mask_centres`); ``None`` when no lattice point of the mask lies in the region."""
+    box = (
+        slice(max(region.y, 0), max(region.y + region.h, 0)),
+        slice(max(region.x, 0), max(region.x + region.w, 0)),
+    )
+    inside = np.zeros_like(mask_visib, dtype=bool)
+    inside[box] = mask_visib[box]
+    try:
+        return mask_centres(inside, num, patch_estimator(model).grid, np.random.default_rng(list(seed)))
+    except NoLatticePointError:
+        return None
 
 
 def _stats(values: Sequence[float]) -> dict[str, float] | None:
@@ -408,6 +451,7 @@ def curves(results: Sequence[InstanceResult]) -> dict[str, Any] | None:
     if not results:
         return None
     return {
+        "n_instances": len(results),
         "proj_2d": {
             "thresholds_px": metrics.PROJ_2D_CURVE_PX.tolist(),
             "accuracy": metrics.accuracy_curve([r.proj_2d_px for r in results], metrics.PROJ_2D_CURVE_PX).tolist(),
@@ -423,6 +467,13 @@ def curves(results: Sequence[InstanceResult]) -> dict[str, Any] | None:
             "accuracy": metrics.accuracy_curve([r.adi_mm for r in results], metrics.ADDS_CURVE_MM).tolist(),
         },
     }
+
+
+def curves_by_occlusion(
+    results: Sequence[InstanceResult], bins: Sequence[OcclusionBin] = OCCLUSION_BINS
+) -> dict[str, dict[str, Any] | None]:
+    """:func:`curves` of each occlusion bin, keyed by the bin's name (``None`` for an empty bin)."""
+    return {b.name: curves([r for r in results if b.contains(r.visib_fract)]) for b in bins}
 
 
 def write_results_csv(rows: Sequence[ResultRow], path: Path) -> None:
@@ -458,12 +509,24 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
     """Run every model on the frames of ``dataset`` that show its object and score the poses."""
     if not models:
         raise EvaluationError("no models to evaluate")
+    if config.sampling not in SAMPLINGS:
+        raise EvaluationError(f"sampling must be one of {SAMPLINGS}, got {config.sampling!r}")
+    if config.sampling == "mask":
+        if not config.gt_region:
+            raise EvaluationError("mask sampling is an oracle on the ground-truth region: it needs gt_region")
+        for m in models:
+            patch_estimator(m)
     names = [m.meta.name for m in models]
     if len(set(names)) != len(names):
         raise EvaluationError(f"model names must be unique, got {names}")
     for m in models:
         if m.meta.obj_id not in dataset.models_info:
             raise EvaluationError(f"model {m.meta.name!r}: object {m.meta.obj_id} is not in the dataset's models")
+        if not config.gt_region and isinstance(m.estimator, HolisticEstimator) and m.estimator.detector is None:
+            raise EvaluationError(
+                f"model {m.meta.name!r} is a holistic baseline without a detector: evaluate it with --gt-region, "
+                "or load it with a detector_models_dir holding the object's patch network"
+            )
     pts = {m.meta.obj_id: model_points(dataset.model_path(m.meta.obj_id), config.max_model_points) for m in models}
     symmetry_transforms = {
         m.meta.name: (
@@ -489,8 +552,20 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         for m in models:
             if key in wanted[m.meta.name]:
                 info = dataset.models_info[m.meta.obj_id]
+                masks = (
+                    [dataset.mask_visib(frame, k) for k in range(len(frame.instances))]
+                    if config.sampling == "mask"
+                    else None
+                )
                 res, rws = evaluate_frame(
-                    m, frame, image, pts[m.meta.obj_id], info.diameter_mm, config, symmetry_transforms[m.meta.name]
+                    m,
+                    frame,
+                    image,
+                    pts[m.meta.obj_id],
+                    info.diameter_mm,
+                    config,
+                    symmetry_transforms[m.meta.name],
+                    masks,
                 )
                 results += res
                 rows += rws
@@ -517,6 +592,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "seed": config.seed,
             "limit": config.limit,
             "gt_region": config.gt_region,
+            "sampling": config.sampling,
             "max_model_points": config.max_model_points,
             "estimator": asdict(config.estimator),
         },
@@ -536,7 +612,16 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         results=results,
         rows=rows,
         metrics=report,
-        curves={"objects": per_object_curves, "overall": curves(results)},
+        curves={
+            "objects": per_object_curves,
+            "overall": curves(results),
+            "by_occlusion": {
+                "objects": {
+                    m.meta.name: curves_by_occlusion([r for r in results if r.model == m.meta.name]) for m in models
+                },
+                "overall": curves_by_occlusion(results),
+            },
+        },
     )
 
 
@@ -549,8 +634,16 @@ def write_evaluation(evaluation: Evaluation, out_dir: Path) -> None:
     (out / CURVES_FILE).write_text(json.dumps(evaluation.curves, allow_nan=False) + "\n")
 
 
-def load_models(models_dir: Path, names: Sequence[str], config: EstimatorConfig) -> list[EvalModel]:
-    """The service's estimators for ``models_dir/<name>/model.onnx`` (all of them when ``names`` is empty)."""
+def load_models(
+    models_dir: Path, names: Sequence[str], config: EstimatorConfig, detector_models_dir: Path | None = None
+) -> list[EvalModel]:
+    """The service's estimators for ``models_dir/<name>/model.onnx`` (all of them when ``names`` is empty).
+
+    A patch network gets a :class:`PoseEstimator`; a holistic baseline (metadata ``family`` ``holistic-*``) a
+    :class:`service.holistic.HolisticEstimator` whose detector, for detection in the loop, is the detection
+    pass of the patch network of the same object in ``detector_models_dir`` (:func:`patch_detector`).
+    Without ``detector_models_dir`` a baseline has no detector and needs ``EvalConfig.gt_region``.
+    """
     loaded = [OnnxModel.load(p) for p in find_model_files(models_dir)]
     if names:
         by_name = {m.meta.name: m for m in loaded}
@@ -560,17 +653,43 @@ def load_models(models_dir: Path, names: Sequence[str], config: EstimatorConfig)
         loaded = [by_name[n] for n in names]
     if not loaded:
         raise EvaluationError(f"no models found in {models_dir}")
-    return [EvalModel(meta=m.meta, estimator=PoseEstimator(m.meta, m.predict, config)) for m in loaded]
+    return [eval_model(m, config, detector_models_dir) for m in loaded]
+
+
+def eval_model(model: OnnxModel, config: EstimatorConfig, detector_models_dir: Path | None = None) -> EvalModel:
+    """``model`` with the estimator its metadata's ``family`` calls for (see :func:`load_models`)."""
+    if model.meta.family == "patch-heatmap":
+        return EvalModel(meta=model.meta, estimator=PoseEstimator(model.meta, model.predict, config))
+    detector = None if detector_models_dir is None else patch_detector(detector_models_dir, model.meta.obj_id, config)
+    holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
+    return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
+
+
+def patch_detector(models_dir: Path, obj_id: int, config: EstimatorConfig) -> Detector:
+    """The detection pass of the one patch network of ``obj_id`` in ``models_dir``, as a holistic detector."""
+    found = [m for m in (OnnxModel.load(p) for p in find_model_files(models_dir)) if m.meta.obj_id == obj_id]
+    patch = [m for m in found if m.meta.family == "patch-heatmap"]
+    if len(patch) != 1:
+        raise EvaluationError(
+            f"detection for object {obj_id} needs exactly one patch network of it in {models_dir}, "
+            f"found {[m.meta.name for m in patch]}"
+        )
+    return pose_estimator_detector(PoseEstimator(patch[0].meta, patch[0].predict, config))
 
 
 def evaluate_split(
-    dataset_root: Path, models_dir: Path, out_dir: Path | None = None, config: EvalConfig = EvalConfig()
+    dataset_root: Path,
+    models_dir: Path,
+    out_dir: Path | None = None,
+    config: EvalConfig = EvalConfig(),
+    detector_models_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Evaluate the models of ``models_dir`` on ``dataset_root``'s split; writes the outputs when ``out_dir``.
 
+    ``detector_models_dir``: where holistic baselines find their detector (:func:`load_models`).
     Returns the ``metrics.json`` content.
     """
-    models = load_models(models_dir, config.objects, config.estimator)
+    models = load_models(models_dir, config.objects, config.estimator, detector_models_dir)
     evaluation = evaluate_models(BopDataset(Path(dataset_root), config.split), models, config)
     if out_dir is not None:
         write_evaluation(evaluation, out_dir)
@@ -589,6 +708,19 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--limit", type=int, default=None, help="at most N frames per object")
     p.add_argument("--gt-region", action="store_true", help="skip detection: use the ground-truth region")
     p.add_argument("--max-model-points", type=int, default=2000)
+    p.add_argument(
+        "--aggregation",
+        default=EstimatorConfig.aggregation,
+        choices=sorted(AGGREGATION_RULES),
+        help=f"heatmap aggregation rule (default: {EstimatorConfig.aggregation})",
+    )
+    p.add_argument(
+        "--sampling",
+        default="uniform",
+        choices=SAMPLINGS,
+        help="patch centres: uniform in the region, or the oracle on the visible mask (needs --gt-region)",
+    )
+    p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
 
@@ -604,9 +736,15 @@ def main(argv: list[str]) -> int:
         limit=args.limit,
         gt_region=args.gt_region,
         max_model_points=args.max_model_points,
+        estimator=EstimatorConfig(aggregation=args.aggregation),
         progress=not args.no_progress,
+        sampling=args.sampling,
     )
     report = evaluate_split(args.dataset, args.models, args.out, config)
+    if args.plots:
+        from training.plots import write_eval_plots  # training.plots reads this module's outputs
+
+        write_eval_plots(args.out)
     o = report["overall"]["summary"]
     print(
         f"{o['n_instances']} instances: 2D-5px {o['proj_2d_5px']}, AD{{D|I}}-10% {o['add_adi_10pct']}, "

@@ -13,7 +13,10 @@ Writes into ``--out``:
 * the object's mesh (copied from the checkpoint's ``mesh_path``, same file name);
 * ``config.json``: the network and training configuration, the metadata, the camera and distance
   range of the training renders, and the heatmap reach;
-* the run's ``train_log.csv`` and ``val_log.jsonl`` when they lie beside the checkpoint;
+* the run's ``train_log.csv`` and ``val_log.jsonl`` when they lie beside the checkpoint; when the run
+  started from another checkpoint (``patchpose train --init``), the logs of each earlier phase too, as
+  ``phase<k>_train_log.csv`` / ``phase<k>_val_log.jsonl`` (oldest phase 1, cut at the iteration the next
+  phase started from), and ``config.json`` lists the phases;
 * with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
   for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
   the model plus the 2D reprojection rate minimised over the object's symmetries, recomputed from
@@ -33,9 +36,9 @@ import json
 import shutil
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import onnx
@@ -44,7 +47,8 @@ import torch
 from service.metadata import ModelMetadata
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.checkpoint import Checkpoint, CheckpointError, load_checkpoint
+from training.checkpoint import Checkpoint, CheckpointError, CheckpointFields, load_checkpoint
+from training.loop import TRAIN_LOG, VAL_LOG, logs_up_to
 from training.mesh import mesh_files
 from training.patches import FramePool, corner_reachability
 from training.symmetry import object_symmetry
@@ -53,8 +57,10 @@ CONFIG_FILE = "config.json"
 SAMPLES_DIR = "samples"
 SAMPLES_GT = "gt.json"
 VALIDATION_FILE = "validation.json"
-RUN_LOGS = ("train_log.csv", "val_log.jsonl")
+RUN_LOGS = (TRAIN_LOG, VAL_LOG)
 DEFAULT_OPSET = 17
+
+C = TypeVar("C", bound=CheckpointFields[Any])
 
 
 class ExportError(RuntimeError):
@@ -63,9 +69,12 @@ class ExportError(RuntimeError):
 
 def export_onnx(ckpt: Checkpoint, meta: ModelMetadata, path: Path, opset: int = DEFAULT_OPSET) -> None:
     """Write the checkpoint's network to ``path`` as ONNX with ``meta`` in its ``metadata_props``."""
-    net = ckpt.build_network()
     c = ckpt.network
-    example = torch.zeros(2, 3, c.patch_size, c.patch_size)
+    write_onnx(ckpt.build_network(), torch.zeros(2, 3, c.patch_size, c.patch_size), meta, path, opset)
+
+
+def write_onnx(net: torch.nn.Module, example: torch.Tensor, meta: ModelMetadata, path: Path, opset: int) -> None:
+    """Trace ``net`` (eval mode) on ``example`` into ``path``: dynamic batch axis, ``meta`` in ``metadata_props``."""
     with warnings.catch_warnings():
         # the TorchScript exporter (dynamo=False) is chosen on purpose; it warns that it is the legacy one
         warnings.simplefilter("ignore", DeprecationWarning)
@@ -103,17 +112,73 @@ def training_reachability(ckpt: Checkpoint, max_frames: int = 100) -> float | No
     return corner_reachability(pool, ckpt.network, np.random.default_rng(0))
 
 
-def export_config(ckpt: Checkpoint, meta: ModelMetadata) -> dict[str, Any]:
-    """The ``config.json`` content: what produced the model and the geometry it assumes."""
-    c = ckpt.network
+def training_phases(ckpt_path: Path) -> list[tuple[Path, Checkpoint]]:
+    """The checkpoints a model was trained through, oldest first, ending with ``ckpt_path``'s.
+
+    Follows ``train["init"]`` (the ``--init`` checkpoint of a run) as long as those files exist.
+    """
+    chain = [(Path(ckpt_path), load_checkpoint(ckpt_path))]
+    while (parent := chain[-1][1].train.get("init")) and Path(parent).is_file():
+        if any(Path(parent).resolve() == p.resolve() for p, _ in chain):
+            raise ExportError(f"the --init chain of {ckpt_path} loops through {parent}")
+        chain.append((Path(parent), load_checkpoint(Path(parent))))
+    return chain[::-1]
+
+
+def copy_phase_logs(path: Path, up_to_iteration: int, out_dir: Path, prefix: str) -> None:
+    """Copy the logs beside checkpoint ``path``, keeping the records of iterations ``<= up_to_iteration``."""
+    for name, text in logs_up_to(Path(path).parent, up_to_iteration).items():
+        (Path(out_dir) / f"{prefix}{name}").write_text(text)
+
+
+def load_for_export(ckpt_path: Path, load: Callable[[Path], C]) -> C:
+    """``load(ckpt_path)``, its :class:`training.checkpoint.CheckpointError` as an :class:`ExportError`."""
+    try:
+        return load(ckpt_path)
+    except CheckpointError as exc:
+        raise ExportError(str(exc)) from exc
+
+
+def exported_metadata(ckpt: CheckpointFields[Any], out_dir: Path, version: str) -> tuple[ModelMetadata, Path]:
+    """The checkpoint's metadata named after ``out_dir`` (``version``, ``mesh_file``) and its existing mesh."""
+    mesh = Path(ckpt.mesh_path)
+    if not mesh.is_file():
+        raise ExportError(f"the checkpoint's mesh {mesh} does not exist")
+    try:
+        meta = ckpt.meta.model_copy(update={"name": out_dir.name, "version": version, "mesh_file": mesh.name})
+        meta = ModelMetadata.model_validate(meta.model_dump())
+    except ValueError as exc:
+        raise ExportError(f"cannot name the model {out_dir.name!r}: {exc}") from exc
+    return meta, mesh
+
+
+def copy_run_files(mesh: Path, ckpt_path: Path, out_dir: Path) -> None:
+    """Copy the mesh with its textures and the run's logs (:data:`RUN_LOGS`, when present) into ``out_dir``."""
+    for f in mesh_files(mesh):  # the mesh and its textures
+        shutil.copyfile(f, out_dir / f.name)
+    for log in RUN_LOGS:  # the training run's logs travel with the model
+        if (Path(ckpt_path).parent / log).is_file():
+            shutil.copyfile(Path(ckpt_path).parent / log, out_dir / log)
+
+
+def checkpoint_config(ckpt: CheckpointFields[Any], meta: ModelMetadata) -> dict[str, Any]:
+    """The ``config.json`` fields of any checkpoint: what produced the model and the camera it assumes."""
     return {
         "name": meta.name,
         "iterations": ckpt.iteration,
-        "network": c.to_dict(),
+        "network": ckpt.network.to_dict(),
         "train": ckpt.train,
         "metadata": meta.model_dump(mode="json"),
         "camera": meta.camera.model_dump(mode="json"),
         "distance_range_mm": ckpt.train.get("distance_range_mm"),
+    }
+
+
+def export_config(ckpt: Checkpoint, meta: ModelMetadata) -> dict[str, Any]:
+    """The ``config.json`` content: :func:`checkpoint_config` and the heatmap geometry the model assumes."""
+    c = ckpt.network
+    return {
+        **checkpoint_config(ckpt, meta),
         "heatmap_reach_px": {
             "extent_px": c.extent_px,
             "from_patch_centre_px": [
@@ -205,28 +270,23 @@ def parse_sample_source(text: str) -> tuple[Path, str, int]:
 
 def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFAULT_OPSET) -> Path:
     """Export ``ckpt_path`` into ``out_dir`` (see the module docstring); returns the ONNX path."""
-    try:
-        ckpt = load_checkpoint(ckpt_path)
-    except CheckpointError as exc:
-        raise ExportError(str(exc)) from exc
+    ckpt = load_for_export(ckpt_path, load_checkpoint)
     out_dir = Path(out_dir)
-    mesh = Path(ckpt.mesh_path)
-    if not mesh.is_file():
-        raise ExportError(f"the checkpoint's mesh {mesh} does not exist")
-    try:
-        meta = ckpt.meta.model_copy(update={"name": out_dir.name, "version": version, "mesh_file": mesh.name})
-        meta = ModelMetadata.model_validate(meta.model_dump())
-    except ValueError as exc:
-        raise ExportError(f"cannot name the model {out_dir.name!r}: {exc}") from exc
+    meta, mesh = exported_metadata(ckpt, out_dir, version)
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
     export_onnx(ckpt, meta, onnx_path, opset)
-    for f in mesh_files(mesh):  # the mesh and its textures
-        shutil.copyfile(f, out_dir / f.name)
-    for log in RUN_LOGS:  # the training run's logs travel with the model
-        if (Path(ckpt_path).parent / log).is_file():
-            shutil.copyfile(Path(ckpt_path).parent / log, out_dir / log)
-    (out_dir / CONFIG_FILE).write_text(json.dumps(export_config(ckpt, meta), indent=2) + "\n")
+    copy_run_files(mesh, ckpt_path, out_dir)
+    phases = training_phases(ckpt_path)
+    for k, (path, phase) in enumerate(phases[:-1], start=1):
+        copy_phase_logs(path, phase.iteration, out_dir, f"phase{k}_")
+    config = export_config(ckpt, meta)
+    if len(phases) > 1:
+        config["phases"] = [
+            {"phase": k, "iterations": p.iteration, "network": p.network.to_dict(), "train": p.train}
+            for k, (_, p) in enumerate(phases, start=1)
+        ]
+    (out_dir / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
     return onnx_path
 
 

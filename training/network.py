@@ -294,3 +294,40 @@ def multiply_accumulates(config: NetworkConfig) -> int:
 
 def gflops_per_batch(config: NetworkConfig, batch: int) -> float:
     return 2.0 * multiply_accumulates(config) * batch / 1e9
+
+
+class WideningError(ValueError):
+    """A state dict cannot be grown into a network (a parameter would shrink or is missing)."""
+
+
+def widen_state_dict(old: dict[str, Tensor], net: nn.Module) -> dict[str, Tensor]:
+    """``net``'s state dict with ``old``'s weights copied in, growing layers where ``net`` is wider.
+
+    Function-preserving widening (Net2Net, Chen et al. 2016, with zero-initialised links): for every
+    parameter the old tensor fills the leading block ``[:o_old, :i_old, ...]``; in a grown weight the new
+    *input* columns of the old units are zeroed, so the old units compute exactly what they did, and the
+    new units keep ``net``'s random initialisation. Since a new unit's output enters the old units with
+    weight 0, the widened network computes the old function until training moves those weights.
+
+    Args:
+        old: a state dict of the narrower network (same keys, no dimension larger than in ``net``).
+        net: the freshly initialised wider network (left unchanged).
+
+    Returns:
+        the new state dict, for ``net.load_state_dict``.
+    """
+    new = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    missing = sorted(set(new) ^ set(old))
+    if missing:
+        raise WideningError(f"state dicts differ in parameters {missing}")
+    for key, w_old in old.items():
+        w = new[key]
+        if w.ndim != w_old.ndim or any(a < b for a, b in zip(w.shape, w_old.shape, strict=True)):
+            raise WideningError(f"{key}: cannot grow {tuple(w_old.shape)} into {tuple(w.shape)}")
+        if w.shape == w_old.shape:
+            new[key] = w_old.detach().clone()
+            continue
+        if w.ndim >= 2:
+            w[: w_old.shape[0], w_old.shape[1] :] = 0.0
+        w[tuple(slice(0, n) for n in w_old.shape)] = w_old
+    return new

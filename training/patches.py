@@ -253,6 +253,13 @@ def background_patches(
     return out
 
 
+def worker_rng(*key: int) -> np.random.Generator:
+    """This DataLoader worker's generator, seeded by ``(*key, worker id)`` (worker 0 outside a worker)."""
+    info = get_worker_info()
+    worker = info.id if info is not None else 0
+    return np.random.default_rng([*key, worker])
+
+
 class PatchBatches(IterableDataset[dict[str, torch.Tensor]]):
     """An endless stream of batches; each DataLoader worker (and each DDP rank) draws its own.
 
@@ -280,9 +287,7 @@ class PatchBatches(IterableDataset[dict[str, torch.Tensor]]):
         self.start_iteration = start_iteration
 
     def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
-        info = get_worker_info()
-        worker = info.id if info is not None else 0
-        rng = np.random.default_rng([self.seed, self.start_iteration, self.rank, worker])
+        rng = worker_rng(self.seed, self.start_iteration, self.rank)
         while True:
             b = sample_batch(self.pool, self.backgrounds, self.net, self.cfg, rng)
             yield {

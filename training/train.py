@@ -26,14 +26,11 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
-import json
+import functools
 import math
 import os
-import signal
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,8 +41,6 @@ import torch
 import torch.distributed as dist
 from numpy.typing import NDArray
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from service.estimator import EstimatorConfig, PoseEstimator, Predict, Region
 from service.metadata import CameraIntrinsics, ModelMetadata
@@ -54,7 +49,30 @@ from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.bop import BopDataset, ObjectInfo
 from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, save_checkpoint
 from training.evaluate import gt_region, model_points
-from training.network import DEFAULT_PRESET, PRESETS, NetworkConfig, PatchHeatmapNet, heatmap_loss, preset
+from training.loop import LOG_FIELDS as LOG_FIELDS  # the run files' names and the schedule, re-exported
+from training.loop import TRAIN_LOG as TRAIN_LOG
+from training.loop import VAL_LOG as VAL_LOG
+from training.loop import (
+    Batch,
+    TrainConfig,
+    TrainingError,
+    batch_loader,
+    interrupt_on_sigterm,
+    log_validation,
+    resume_checkpoint,
+    run_loop,
+)
+from training.loop import lr_at as lr_at
+from training.network import (
+    DEFAULT_PRESET,
+    PRESETS,
+    NetworkConfig,
+    PatchHeatmapNet,
+    WideningError,
+    heatmap_loss,
+    preset,
+    widen_state_dict,
+)
 from training.patches import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -65,45 +83,6 @@ from training.patches import (
     load_background_photos,
 )
 from training.symmetry import ObjectSymmetry, object_symmetry
-
-TRAIN_LOG = "train_log.csv"
-VAL_LOG = "val_log.jsonl"
-LOG_FIELDS = ("iteration", "loss", "lr", "patches_per_s", "elapsed_s")
-
-
-class TrainingError(RuntimeError):
-    """The training run cannot start (existing run without ``--resume``, bad arguments, ...)."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation, logging and validation settings of one run (saved in the checkpoint)."""
-
-    iterations: int = 6000
-    batch_size: int = 64
-    lr: float = 1e-3
-    min_lr_fraction: float = 0.05
-    warmup_iterations: int = 200
-    seed: int = 0
-    workers: int = 1
-    threads: int = 2
-    log_every: int = 25
-    ckpt_every_s: float = 180.0
-    val_every: int = 1000
-    val_images: int = 40
-    val_detect: bool = False
-    val_num_patches: int = 64
-
-
-def lr_at(iteration: int, cfg: TrainConfig) -> float:
-    """Learning rate at ``iteration``: linear warm-up, then cosine decay to ``min_lr_fraction * lr``."""
-    if iteration < cfg.warmup_iterations:
-        return cfg.lr * (iteration + 1) / cfg.warmup_iterations
-    span = max(cfg.iterations - cfg.warmup_iterations, 1)
-    progress = min((iteration - cfg.warmup_iterations) / span, 1.0)
-    lo = cfg.lr * cfg.min_lr_fraction
-    return lo + 0.5 * (cfg.lr - lo) * (1.0 + math.cos(math.pi * progress))
-
 
 # --------------------------------------------------------------------------------------------------
 # distributed context
@@ -235,7 +214,7 @@ def load_val_frames(dataset: BopDataset, obj_id: int, limit: int, region_size_px
     return out
 
 
-def torch_predict(net: PatchHeatmapNet, device: torch.device) -> Predict:
+def torch_predict(net: torch.nn.Module, device: torch.device) -> Predict:
     """A :data:`service.estimator.Predict` running ``net`` (eval mode, no gradients)."""
 
     def predict(patches: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -312,50 +291,48 @@ class ScaledHeatmaps(torch.nn.Module):
         return self.net.forward_raw(patches)
 
 
-def _worker_init(_: int) -> None:
-    torch.set_num_threads(1)
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def run_training(
-    inputs: RunInputs, cfg: TrainConfig, run_dir: Path, ctx: DistContext, resume: bool, progress: bool = True
+    inputs: RunInputs,
+    cfg: TrainConfig,
+    run_dir: Path,
+    ctx: DistContext,
+    resume: bool,
+    progress: bool = True,
+    init: Path | None = None,
 ) -> Checkpoint:
-    """Train (or resume) and return the final checkpoint; rank 0 writes ``run_dir``."""
+    """Train (or resume) and return the final checkpoint; rank 0 writes ``run_dir``.
+
+    ``init``: a checkpoint whose weights a new run starts from, its optimiser state and iteration
+    unused (a fresh schedule). The network must be the same up to the target σ and the layer widths;
+    wider layers are grown function-preservingly (:func:`training.network.widen_state_dict`).
+    Ignored when ``resume`` finds ``run_dir``'s checkpoint.
+    """
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     run_dir = Path(run_dir)
     ckpt_path = run_dir / CHECKPOINT_FILE
     net = PatchHeatmapNet(inputs.net_config).to(ctx.device)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    start = 0
-    if ckpt_path.is_file():
-        if not resume:
-            raise TrainingError(f"{ckpt_path} exists: pass --resume to continue it or choose another --out")
-        old = load_checkpoint(ckpt_path)
-        if old.network != inputs.net_config:
-            raise TrainingError(f"{ckpt_path} was trained with {old.network}, not {inputs.net_config}")
-        net.load_state_dict(old.model)
-        if old.optimizer is not None:
-            opt.load_state_dict(old.optimizer)
-        start = old.iteration
+    resumed = resume_checkpoint(ckpt_path, resume, load_checkpoint, inputs.net_config, net, opt, ctx.is_main)
+    start = 0 if resumed is None else resumed
+    if resumed is None and init is not None:
+        base = load_checkpoint(init)
+        comparable = ("sigma_px", "fc_sizes", "conv_channels")
+        same = {k: getattr(inputs.net_config, k) for k in comparable}
+        if dataclasses.replace(base.network, **same) != inputs.net_config:
+            raise TrainingError(f"--init {init} has the network {base.network}, not {inputs.net_config}")
+        try:
+            net.load_state_dict(widen_state_dict(base.model, net))
+        except WideningError as exc:
+            raise TrainingError(f"--init {init}: {exc}") from exc
         if ctx.is_main:
-            print(f"resuming {ckpt_path} at iteration {start}", file=sys.stderr)
-    elif resume and ctx.is_main:
+            print(f"starting from the weights of {init} (iteration {base.iteration})", file=sys.stderr)
+    elif resumed is None and resume and ctx.is_main:
         print(f"--resume: no checkpoint in {run_dir} yet, starting from iteration 0", file=sys.stderr)
     scaled = ScaledHeatmaps(net)
     model: torch.nn.Module = DistributedDataParallel(scaled) if ctx.world_size > 1 else scaled
 
     data = PatchBatches(inputs.pool, inputs.backgrounds, inputs.net_config, inputs.sampling, cfg.seed, ctx.rank, start)
-    loader = DataLoader(
-        data,
-        batch_size=None,
-        num_workers=cfg.workers,
-        worker_init_fn=_worker_init if cfg.workers else None,
-        prefetch_factor=4 if cfg.workers else None,
-        persistent_workers=False,
-    )
     train_dict = {
         **dataclasses.asdict(cfg),
         "sampling": dataclasses.asdict(inputs.sampling),
@@ -363,97 +340,29 @@ def run_training(
         **inputs.extra,
     }
 
-    def checkpoint(iteration: int) -> Checkpoint:
-        return Checkpoint(
-            model={k: v.detach().cpu() for k, v in net.state_dict().items()},
-            optimizer=opt.state_dict(),
-            iteration=iteration,
-            network=inputs.net_config,
-            train=train_dict,
-            meta=inputs.meta,
-            mesh_path=inputs.mesh_path,
-        )
+    def loss_of(batch: Batch) -> tuple[torch.Tensor, int]:
+        x = batch["patches"].to(ctx.device, non_blocking=True)
+        y = batch["targets_scaled"].to(ctx.device, non_blocking=True)
+        return heatmap_loss(inputs.net_config, model(x), y), len(x)
 
     def run_validation(iteration: int) -> None:
-        if not inputs.val_frames or inputs.val_points is None:
+        pts = inputs.val_points
+        if not inputs.val_frames or pts is None:
             return
-        net.eval()
-        t0 = time.perf_counter()
-        res = validate(
-            torch_predict(net, ctx.device), inputs.meta, inputs.val_frames, inputs.val_points,
+        log_validation(run_dir, iteration, net, lambda: validate(
+            torch_predict(net, ctx.device), inputs.meta, inputs.val_frames, pts,
             inputs.symmetry, cfg.val_detect, cfg.val_num_patches, seed=cfg.seed,
-        )  # fmt: skip
-        net.train()
-        res = {"iteration": iteration, **res, "seconds": round(time.perf_counter() - t0, 2)}
-        with (run_dir / VAL_LOG).open("a") as f:
-            f.write(json.dumps(res) + "\n")
-        print(f"validation @ {iteration}: {json.dumps(res)}", file=sys.stderr)
+        ))  # fmt: skip
 
-    if ctx.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        new_log = not (run_dir / TRAIN_LOG).is_file()
-        log_file = (run_dir / TRAIN_LOG).open("a", newline="")
-        log = csv.writer(log_file)
-        if new_log:
-            log.writerow(LOG_FIELDS)
-    bar = tqdm(
-        total=cfg.iterations, initial=start, disable=not (progress and ctx.is_main), mininterval=5.0,
-        desc="train", unit="it", dynamic_ncols=True,
+    return run_loop(
+        net=net, opt=opt, batches=batch_loader(data, cfg), loss_of=loss_of, cfg=cfg, start=start,
+        run_dir=run_dir, ckpt_path=ckpt_path,
+        checkpoint=functools.partial(
+            Checkpoint, network=inputs.net_config, train=train_dict, meta=inputs.meta, mesh_path=inputs.mesh_path
+        ),
+        save=save_checkpoint, validate=run_validation, is_main=ctx.is_main, world_size=ctx.world_size,
+        progress=progress,
     )  # fmt: skip
-    net.train()
-    iteration = start
-    t_start = time.perf_counter()
-    t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
-    last_ckpt = time.perf_counter()
-    batches = iter(loader)
-    try:
-        while iteration < cfg.iterations:
-            batch = next(batches)
-            lr = lr_at(iteration, cfg)
-            for group in opt.param_groups:
-                group["lr"] = lr
-            x = batch["patches"].to(ctx.device, non_blocking=True)
-            y = batch["targets_scaled"].to(ctx.device, non_blocking=True)
-            loss = heatmap_loss(inputs.net_config, model(x), y)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            iteration += 1
-            n_window += len(x)
-            loss_window += float(loss.detach())
-            bar.update(1)
-            if iteration % cfg.log_every == 0 or iteration == cfg.iterations:
-                dt = time.perf_counter() - t_window
-                steps = n_window / len(x)
-                pps = n_window * ctx.world_size / max(dt, 1e-9)
-                mean_loss = loss_window / max(steps, 1)
-                bar.set_postfix(loss=f"{mean_loss:.4f}", patches_s=f"{pps:.0f}")
-                if ctx.is_main:
-                    elapsed = time.perf_counter() - t_start
-                    log.writerow([iteration, f"{mean_loss:.6f}", f"{lr:.6g}", f"{pps:.1f}", f"{elapsed:.1f}"])
-                    log_file.flush()
-                t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
-            if ctx.is_main and cfg.val_every and iteration % cfg.val_every == 0 and iteration < cfg.iterations:
-                save_checkpoint(ckpt_path, checkpoint(iteration))
-                last_ckpt = time.perf_counter()
-                run_validation(iteration)
-            elif ctx.is_main and time.perf_counter() - last_ckpt > cfg.ckpt_every_s:
-                save_checkpoint(ckpt_path, checkpoint(iteration))
-                last_ckpt = time.perf_counter()
-    except KeyboardInterrupt:
-        if ctx.is_main:
-            save_checkpoint(ckpt_path, checkpoint(iteration))
-            print(f"interrupted: saved {ckpt_path} at iteration {iteration}", file=sys.stderr)
-        raise
-    finally:
-        bar.close()
-        if ctx.is_main:
-            log_file.close()
-    final = checkpoint(iteration)
-    if ctx.is_main:
-        save_checkpoint(ckpt_path, final)
-        run_validation(iteration)
-    return final
 
 
 # --------------------------------------------------------------------------------------------------
@@ -475,13 +384,17 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
         overrides["decoder"] = args.decoder
         if args.decoder == "direct":
             overrides["seed_size"] = args.seed_size
+    if args.fc_sizes is not None:
+        overrides["fc_sizes"] = tuple(args.fc_sizes)
+    if args.conv_channels is not None:
+        overrides["conv_channels"] = tuple(args.conv_channels)
     net_cfg = preset(args.preset, **overrides)
     symmetry = object_symmetry(info)
     sampling = SamplingConfig(
         batch_size=args.batch_size,
         frames_per_batch=args.frames_per_batch,
         background_photo_fraction=args.background_fraction,
-        augment=NO_AUGMENTATION if args.no_augment else AugmentConfig(),
+        augment=NO_AUGMENTATION if args.no_augment else AugmentConfig(rotation_deg=args.rotation_deg),
     )
     pool = FramePool.from_bop(
         dataset, args.object, info.corners_3d(), symmetry, sampling.near_margin_px, net_cfg.patch_size,
@@ -521,6 +434,7 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
         "val_dataset": str(Path(args.val_dataset or args.dataset).resolve()),
         "val_split": args.val_split,
         "distance_range_mm": distance_range_mm(dataset, args.object),
+        "init": None if args.init is None else str(Path(args.init).resolve()),
     }
     return (
         RunInputs(
@@ -555,10 +469,24 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--decoder", choices=("residual", "direct"), default=None, help="override the preset's decoder")
     p.add_argument("--seed-size", type=int, default=16, help="coarse map side of the direct decoder")
     p.add_argument(
+        "--fc-sizes", type=int, nargs=2, default=None, metavar=("FC1", "FC2"), help="override the preset's FC widths"
+    )
+    p.add_argument(
+        "--conv-channels", type=int, nargs="+", default=None, metavar="C", help="override the preset's encoder widths"
+    )
+    p.add_argument(
         "--output", choices=("linear", "softmax"), default=None,
         help="override the preset's output: linear + least squares (paper) or softmax + cross-entropy",
     )  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
+    p.add_argument(
+        "--init", type=Path, default=None, metavar="CKPT",
+        help="start from this checkpoint's weights (same network) with a fresh optimiser and schedule",
+    )  # fmt: skip
+    p.add_argument(
+        "--rotation-deg", type=float, default=AugmentConfig.rotation_deg,
+        help=f"patch in-plane rotation augmentation, ± degrees (default {AugmentConfig.rotation_deg:g})",
+    )  # fmt: skip
     p.add_argument("--train-split", default="train")
     p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
     p.add_argument("--frames-per-batch", type=int, default=SamplingConfig.frames_per_batch)
@@ -579,17 +507,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(list(argv))
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
-    signal.signal(signal.SIGTERM, _interrupt)  # a killed run saves its checkpoint like Ctrl-C
+    interrupt_on_sigterm()  # a killed run saves its checkpoint like Ctrl-C
     ctx = init_distributed()
     try:
         inputs, cfg = prepare_run(args)
-        run_training(inputs, cfg, args.out, ctx, args.resume, progress=not args.no_progress)
+        run_training(inputs, cfg, args.out, ctx, args.resume, progress=not args.no_progress, init=args.init)
     except TrainingError as exc:
         print(f"patchpose train: {exc}", file=sys.stderr)
         return 2

@@ -103,7 +103,7 @@ def test_not_ready_while_models_load(models_dir: Path, monkeypatch: pytest.Monke
         assert c.get("/health/ready").status_code == 200
 
 
-@pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate"])
+@pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate", "baseline"])
 def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None:
     build_fixture_model(tmp_path, "ape")
     if problem == "corrupt":
@@ -111,9 +111,13 @@ def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None
         (tmp_path / "bad" / MODEL_FILE).write_bytes(b"garbage")
     elif problem == "empty":
         (tmp_path / "ape" / MODEL_FILE).unlink()
-    else:
+    elif problem == "duplicate":
         build_fixture_model(tmp_path / "x", "ape")
         (tmp_path / "x" / "ape").rename(tmp_path / "ape2")
+    else:
+        build_fixture_model(
+            tmp_path, "ape_cpm", family="holistic-heatmap", input_size=32, heatmap_height=8, heatmap_width=8
+        )
     app = create_app(make_settings(tmp_path))
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
@@ -122,9 +126,13 @@ def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None
         assert r.status_code == 503
         body = r.json()
         assert body["code"] == "not_ready"
-        assert {"corrupt": "cannot load", "empty": "no <name>/model.onnx", "duplicate": "also used"}[problem] in body[
-            "error"
-        ]
+        expected = {
+            "corrupt": "cannot load",
+            "empty": "no <name>/model.onnx",
+            "duplicate": "also used",
+            "baseline": "holistic-heatmap network (a benchmark baseline) is not served",
+        }
+        assert expected[problem] in body["error"]
         assert "patchpose_models_ready 0.0" in c.get("/metrics").text
 
 

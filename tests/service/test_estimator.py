@@ -254,3 +254,36 @@ def test_invalid_configuration_and_inputs_are_rejected() -> None:
     est = PoseEstimator(meta, uniform_predict)
     with pytest.raises(ValueError, match="uint8"):
         est.estimate(np.zeros((H, W), np.uint8))
+
+
+def test_given_centres_replace_the_sampling(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t)
+    seen: list[NDArray[np.int64]] = []
+
+    def recording(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        seen.append(patch_centres(patches, meta))
+        return oracle(patches)
+
+    region = centred_region(meta, R, t)
+    cx, cy = project(np.zeros((1, 3)), meta.camera.K(), R, t)[0]
+    centres = HeatmapGrid(64, 64, 4).snap([[cx + dx, cy + dy] for dx in (-8, 0, 8) for dy in (-8, 0, 8)])
+    (res,), _ = PoseEstimator(meta, recording).estimate(coordinate_image(), region=region, seed=0, centres=centres)
+    (got,) = seen
+    np.testing.assert_array_equal(got, centres)  # exactly the given patches, no random ones
+    assert_pose_close(res, R, t)
+    assert res.region == region
+
+
+def test_invalid_given_centres_are_rejected() -> None:
+    est = PoseEstimator(linemod_meta(), uniform_predict)
+    image, region = coordinate_image(), Region(200, 150, 160, 160)
+    with pytest.raises(ValueError, match="need a region"):
+        est.estimate(image, centres=np.array([[200, 200]]))
+    with pytest.raises(ValueError, match="multiples"):
+        est.estimate(image, region=region, centres=np.array([[201, 200]]))
+    with pytest.raises(ValueError, match="inside"):
+        est.estimate(image, region=region, centres=np.array([[640, 200]]))
+    with pytest.raises(ValueError, match="shape"):
+        est.estimate(image, region=region, centres=np.zeros((0, 2), np.int64))

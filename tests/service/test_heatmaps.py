@@ -9,9 +9,11 @@ from numpy.typing import NDArray
 from service.grid import Canvas, HeatmapGrid
 from service.heatmaps import (
     AGGREGATION_RULES,
+    GEOMETRIC_FLOOR,
     UnknownAggregationError,
     accumulate_sum,
     aggregate,
+    aggregate_geometric,
     aggregate_mean,
     find_peaks,
     gaussian_window_mass,
@@ -50,6 +52,21 @@ def test_accumulate_matches_a_per_patch_reference() -> None:
     np.testing.assert_allclose(aggregate("mean", hm, pl, (16, 15)), got / 50, rtol=1e-6)
 
 
+def test_geometric_mean_matches_a_per_cell_reference_and_ignores_uninformative_patches() -> None:
+    rng = np.random.default_rng(1)
+    h, w = 6, 5
+    u = 1.0 / (h * w)
+    hm = (rng.random((20, 8, h, w)) * 3 * u).astype(np.float32)
+    pl = rng.integers(0, 10, size=(20, 2))
+    log_ratio = np.log(np.maximum(hm.astype(np.float64), GEOMETRIC_FLOOR * u) / u)
+    want = u * np.exp(naive_sum(log_ratio, pl, (16, 15)) / 20)
+    np.testing.assert_allclose(aggregate_geometric(hm, pl, (16, 15)), want, rtol=1e-5)
+    # a patch saying "uniform" adds no evidence: only the 1/N weighting of the others changes
+    more = np.concatenate([hm, np.full((20, 8, h, w), u, np.float32)])
+    got = aggregate("geometric", more, np.concatenate([pl, pl]), (16, 15))
+    np.testing.assert_allclose(np.log(got / u), np.log(want / u) / 2, rtol=1e-4, atol=1e-6)
+
+
 def test_accumulate_rejects_heatmaps_off_the_canvas() -> None:
     hm = np.ones((2, 8, 4, 4), np.float32)
     with pytest.raises(ValueError, match="do not fit"):
@@ -62,6 +79,7 @@ def test_accumulate_rejects_heatmaps_off_the_canvas() -> None:
 
 def test_registry() -> None:
     assert get_aggregation("mean") is aggregate_mean
+    assert get_aggregation("geometric") is aggregate_geometric
     assert "mean" in AGGREGATION_RULES
     with pytest.raises(UnknownAggregationError, match="median"):
         get_aggregation("median")

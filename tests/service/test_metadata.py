@@ -63,3 +63,42 @@ def test_missing_field_is_a_metadata_error() -> None:
     del props[PREFIX + "heatmap_scale_px"]
     with pytest.raises(MetadataError, match="heatmap_scale_px"):
         ModelMetadata.from_props(props)
+
+
+def test_files_without_the_family_fields_are_patch_models() -> None:
+    props = linemod_meta().to_props()
+    del props[PREFIX + "family"], props[PREFIX + "input_size"]  # what files written before the fields carry
+    meta = ModelMetadata.from_props(props)
+    assert meta.family == "patch-heatmap"
+    assert meta.input_size is None
+    assert meta.output_shape == (8, 64, 64)
+
+
+HOLISTIC = {"input_size": 64, "patch_size": 64, "heatmap_height": 16, "heatmap_width": 16, "heatmap_scale_px": 4}
+CORNERS = {**HOLISTIC, "heatmap_height": 1, "heatmap_width": 1, "heatmap_scale_px": 64}
+
+
+def test_holistic_families_round_trip_and_say_their_output() -> None:
+    cpm = fixture_metadata("cpm", family="holistic-heatmap", **HOLISTIC)
+    bb8 = fixture_metadata("bb8", family="holistic-corners", **CORNERS)
+    for meta in (cpm, bb8):
+        assert ModelMetadata.from_props(meta.to_props()) == meta
+    assert cpm.output_shape == (8, 16, 16)
+    assert bb8.output_shape == (16,)
+
+
+@pytest.mark.parametrize(
+    ("family", "fields", "match"),
+    [
+        ("patch-heatmap", {"input_size": 32}, "holistic model's field"),
+        ("holistic-heatmap", {**HOLISTIC, "input_size": None}, "input_size equal to patch_size"),
+        ("holistic-heatmap", {**HOLISTIC, "input_size": 32}, "input_size equal to patch_size"),
+        ("holistic-heatmap", {**HOLISTIC, "heatmap_scale_px": 2}, "covers"),
+        ("holistic-corners", HOLISTIC, "1 x 1"),
+    ],
+)
+def test_inconsistent_family_geometry_is_a_metadata_error(family: str, fields: dict, match: str) -> None:
+    props = fixture_metadata(family="patch-heatmap").to_props()
+    props |= {PREFIX + k: json.dumps(v) for k, v in {**fields, "family": family}.items()}
+    with pytest.raises(MetadataError, match=match):
+        ModelMetadata.from_props(props)

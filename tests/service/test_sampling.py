@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from service.grid import HeatmapGrid
-from service.sampling import random_centres, sliding_window_centres
+from service.sampling import NoLatticePointError, mask_centres, random_centres, sliding_window_centres
 
 GRID = HeatmapGrid(height=64, width=64, scale_px=4)
 
@@ -66,3 +66,29 @@ def test_sliding_window_layout() -> None:
     np.testing.assert_array_equal(tiny, [[0, 0]])
     with pytest.raises(ValueError, match="multiple"):
         sliding_window_centres((640, 480), 10, GRID)
+
+
+def test_mask_centres_lie_on_the_mask_lattice() -> None:
+    mask = np.zeros((120, 160), bool)
+    mask[10:30, 40:61] = True  # lattice x 40..60, y 12..28: 6 x 5 points
+    mask[70, 90] = True  # not a lattice point
+    c = mask_centres(mask, 30, GRID, np.random.default_rng(0))
+    assert c.shape == (30, 2)
+    assert c.dtype == np.int64
+    assert not (c % 4).any()
+    assert mask[c[:, 1], c[:, 0]].all()
+    assert len(np.unique(c, axis=0)) == 30  # all of them, without replacement
+    more = mask_centres(mask, 100, GRID, np.random.default_rng(0))
+    assert mask[more[:, 1], more[:, 0]].all()  # with replacement once exhausted
+    np.testing.assert_array_equal(c, mask_centres(mask, 30, GRID, np.random.default_rng(0)))
+
+
+def test_mask_centres_reject_an_empty_lattice_and_bad_input() -> None:
+    mask = np.zeros((120, 160), bool)
+    mask[70, 90] = True
+    with pytest.raises(NoLatticePointError):
+        mask_centres(mask, 4, GRID, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="positive"):
+        mask_centres(np.ones((8, 8), bool), 0, GRID, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"\(H, W\)"):
+        mask_centres(np.ones((8, 8, 1), bool), 4, GRID, np.random.default_rng(0))

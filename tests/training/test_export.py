@@ -17,7 +17,7 @@ from training.train import model_metadata
 from .fake_bop import OBJ_ID, SIZE_MM, write_fake_bop
 
 
-def _checkpoint(tmp_path: Path) -> Path:
+def _checkpoint(tmp_path: Path, run: str = "run", iteration: int = 7, init: Path | None = None) -> Path:
     root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=1)
     ds = BopDataset(root, "train")
     net_cfg = preset("cpu")
@@ -26,10 +26,11 @@ def _checkpoint(tmp_path: Path) -> Path:
     cam = CameraIntrinsics(fx=286.0, fy=286.0, cx=160.0, cy=120.0, width=320, height=240)
     meta = model_metadata("whatever", ds.models_info[OBJ_ID], net_cfg, cam, 96, "obj.ply")
     ckpt = Checkpoint(
-        model=net.state_dict(), optimizer=None, iteration=7, network=net_cfg,
-        train={"distance_range_mm": [550.0, 650.0]}, meta=meta, mesh_path=str(ds.model_path(OBJ_ID)),
+        model=net.state_dict(), optimizer=None, iteration=iteration, network=net_cfg,
+        train={"distance_range_mm": [550.0, 650.0], "init": None if init is None else str(init)},
+        meta=meta, mesh_path=str(ds.model_path(OBJ_ID)),
     )  # fmt: skip
-    path = tmp_path / "run" / "ckpt.pt"
+    path = tmp_path / run / "ckpt.pt"
     save_checkpoint(path, ckpt)
     return path
 
@@ -85,3 +86,19 @@ def test_samples_copy_images_and_ground_truth(tmp_path: Path) -> None:
     assert (gt_path.parent / "bop_test_000000_000001.png").read_bytes() == ds.rgb_path(frame).read_bytes()
     with pytest.raises(ExportError, match="only 3"):
         write_samples(tmp_path / "model", OBJ_ID, [(root, "test", 5)])
+
+
+@pytest.mark.slow
+def test_export_carries_the_logs_of_every_training_phase(tmp_path: Path) -> None:
+    first = _checkpoint(tmp_path, "phase1", iteration=4)
+    (first.parent / "train_log.csv").write_text("iteration,loss\n2,1.0\n4,0.5\n6,0.4\n")
+    (first.parent / "val_log.jsonl").write_text('{"iteration": 4, "x": 1}\n{"iteration": 6, "x": 2}\n')
+    second = _checkpoint(tmp_path, "phase2", iteration=3, init=first)
+    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
+    out = tmp_path / "models" / "fakebox"
+    export(second, out)
+    assert (out / "phase1_train_log.csv").read_text() == "iteration,loss\n2,1.0\n4,0.5\n"
+    assert (out / "phase1_val_log.jsonl").read_text() == '{"iteration": 4, "x": 1}\n'
+    assert (out / "train_log.csv").read_text() == "iteration,loss\n3,0.3\n"
+    phases = json.loads((out / CONFIG_FILE).read_text())["phases"]
+    assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]

@@ -3,7 +3,16 @@ import dataclasses
 import pytest
 import torch
 
-from training.network import PRESETS, NetworkConfig, PatchHeatmapNet, heatmap_loss, multiply_accumulates, preset
+from training.network import (
+    PRESETS,
+    NetworkConfig,
+    PatchHeatmapNet,
+    WideningError,
+    heatmap_loss,
+    multiply_accumulates,
+    preset,
+    widen_state_dict,
+)
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -110,3 +119,24 @@ def test_direct_decoder_starts_as_bilinear_upsampling() -> None:
 def test_config_rejects_direct_decoder_with_odd_factor() -> None:
     with pytest.raises(ValueError, match="even multiple"):
         NetworkConfig(preset="bad", decoder="direct", heatmap_size=48, seed_size=16)
+
+
+def test_widened_network_computes_the_narrow_one_and_trains_its_new_units() -> None:
+    torch.manual_seed(0)
+    narrow = PatchHeatmapNet(preset("cpu", fc_sizes=(32, 24), conv_channels=(8, 16, 16)))
+    wide = PatchHeatmapNet(preset("cpu", fc_sizes=(64, 48), conv_channels=(8, 16, 24)))
+    wide.load_state_dict(widen_state_dict(narrow.state_dict(), wide))
+    x = torch.randn(5, 3, 32, 32)
+    with torch.no_grad():
+        torch.testing.assert_close(wide(x), narrow(x), rtol=1e-5, atol=1e-9)
+    loss = wide.forward_raw(x).square().mean()
+    loss.backward()
+    assert wide.fc3.weight.grad is not None
+    assert wide.fc3.weight.grad[:, 24:].abs().sum() > 0
+
+
+def test_widening_refuses_to_shrink() -> None:
+    wide = PatchHeatmapNet(preset("cpu", fc_sizes=(64, 48)))
+    narrow = PatchHeatmapNet(preset("cpu", fc_sizes=(32, 48)))
+    with pytest.raises(WideningError, match="fc1"):
+        widen_state_dict(wide.state_dict(), narrow)

@@ -51,3 +51,20 @@ def test_train_writes_checkpoint_logs_and_resumes(tmp_path: Path) -> None:
     resumed = load_checkpoint(out / CHECKPOINT_FILE)
     assert resumed.iteration == 5
     assert any(not np.array_equal(resumed.model[k], ckpt.model[k]) for k in ckpt.model)
+
+
+@pytest.mark.slow
+def test_init_starts_a_wider_network_from_a_trained_one(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=4, n_test=2)
+    assert main(_args(root, tmp_path / "narrow", 2)) == 0
+    base = load_checkpoint(tmp_path / "narrow" / CHECKPOINT_FILE)
+    wide_args = [*_args(root, tmp_path / "wide", 0), "--init", str(tmp_path / "narrow" / CHECKPOINT_FILE)]
+    assert main([*wide_args, "--fc-sizes", "512", "300"]) == 0
+    wide = load_checkpoint(tmp_path / "wide" / CHECKPOINT_FILE)
+    assert wide.network.fc_sizes == (512, 300)
+    assert wide.train["init"] == str((tmp_path / "narrow" / CHECKPOINT_FILE).resolve())
+    np.testing.assert_array_equal(wide.model["fc1.weight"][:256], base.model["fc1.weight"])
+    np.testing.assert_array_equal(wide.model["fc3.weight"][:, 256:], 0.0)
+    # another architecture (here the output layer) or a narrower one is refused, never silently reinitialised
+    assert main([*wide_args, "--output", "softmax", "--out", str(tmp_path / "other")]) == 2
+    assert main([*wide_args, "--fc-sizes", "128", "256", "--out", str(tmp_path / "narrower")]) == 2

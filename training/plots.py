@@ -1,0 +1,276 @@
+"""Accuracy-threshold curves, like the paper's Figs. 6 and 7, from ``patchpose eval``'s ``curves.json``.
+
+Two metrics: the fraction of test instances whose 2D reprojection error is below a threshold of 0-50 px
+(``"2d"``), and whose AD{D|I} error is below a fraction 0-0.5 of the object's diameter (``"add"``).
+The data functions (:func:`bin_series`, :func:`method_series`) turn a ``curves.json`` into :class:`Series`;
+the drawing functions put series into panels of a PNG (matplotlib's Agg canvas, no display needed):
+
+* :func:`plot_bins`: one line per occlusion bin (and one for all instances) of one evaluation;
+  ``patchpose eval --plots`` writes ``curves_2d.png`` and ``curves_add.png`` with it (:func:`write_eval_plots`);
+* :func:`plot_comparison`: several evaluations (methods) overlaid, one panel per occlusion bin and a row per
+  metric; ``patchpose plot-curves --eval DIR [DIR ...] --labels A B --out PNG``.
+
+Each panel is :data:`PANEL_IN` inches at :data:`DPI`, so a figure of ``rows x cols`` panels is
+``cols * PANEL_IN[0] * DPI`` by ``rows * PANEL_IN[1] * DPI`` pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from training.evaluate import CURVES_FILE, PLOT_FILES
+
+PANEL_IN = (4.8, 3.6)
+"""Size (width, height) of one panel in inches."""
+DPI = 100
+ALL = "all"
+"""Name of the subset of all instances, next to the occlusion bins."""
+
+
+class PlotError(ValueError):
+    """A ``curves.json`` lacks what a plot needs (an object, per-occlusion curves) or the arguments disagree."""
+
+
+@dataclass(frozen=True)
+class CurveMetric:
+    """Where a metric's curve lives in ``curves.json`` and how to label it."""
+
+    key: str
+    thresholds_key: str
+    xlabel: str
+    ylabel: str
+    file: str
+
+
+METRICS: dict[str, CurveMetric] = {
+    "2d": CurveMetric(
+        "proj_2d", "thresholds_px", "2D reprojection threshold (px)", "fraction with 2D error below", PLOT_FILES[0]
+    ),
+    "add": CurveMetric(
+        "add_adi",
+        "thresholds_diameter",
+        "AD{D|I} threshold (fraction of the diameter)",
+        "fraction with AD{D|I} below",
+        PLOT_FILES[1],
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Series:
+    """One curve: accuracy (T,) in [0, 1] at thresholds (T,) (px or fraction of the diameter) over ``n`` instances."""
+
+    label: str
+    thresholds: NDArray[np.float64]
+    accuracy: NDArray[np.float64]
+    n: int
+
+    def value_at(self, threshold: float) -> float:
+        """Accuracy at the largest tabulated threshold ``<= threshold`` (the step curve)."""
+        i = int(np.searchsorted(self.thresholds, threshold, side="right")) - 1
+        if i < 0:
+            raise ValueError(f"threshold {threshold} is below the curve's first threshold {self.thresholds[0]}")
+        return float(self.accuracy[i])
+
+
+def read_curves(eval_dir: Path) -> dict[str, Any]:
+    """The ``curves.json`` of an evaluation output directory."""
+    path = Path(eval_dir) / CURVES_FILE
+    if not path.is_file():
+        raise PlotError(f"no {CURVES_FILE} in {eval_dir} (run patchpose eval --out {eval_dir})")
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def subsets(curves: Mapping[str, Any], obj: str | None = None) -> dict[str, Mapping[str, Any] | None]:
+    """``{"all": curves, <bin name>: curves or None, ...}`` of one object (``None``: pooled over objects)."""
+    by_occ = curves.get("by_occlusion")
+    if by_occ is None:
+        raise PlotError(
+            f"{CURVES_FILE} has no per-occlusion curves (written before they existed): re-run patchpose eval"
+        )
+    if obj is None:
+        return {ALL: curves["overall"], **by_occ["overall"]}
+    if obj not in curves["objects"]:
+        raise PlotError(f"no object {obj!r} in {CURVES_FILE} (found {sorted(curves['objects'])})")
+    return {ALL: curves["objects"][obj], **by_occ["objects"][obj]}
+
+
+def _series(label: str, curve: Mapping[str, Any], metric: str) -> Series:
+    m = METRICS[metric]
+    c = curve[m.key]
+    return Series(
+        label,
+        np.asarray(c[m.thresholds_key], dtype=np.float64),
+        np.asarray(c["accuracy"], dtype=np.float64),
+        int(curve["n_instances"]),
+    )
+
+
+def bin_series(curves: Mapping[str, Any], metric: str, obj: str | None = None) -> list[Series]:
+    """One :class:`Series` for all instances, then one per non-empty occlusion bin (in the file's order)."""
+    return [_series(name, c, metric) for name, c in subsets(curves, obj).items() if c is not None]
+
+
+def method_series(
+    evaluations: Sequence[tuple[str, Mapping[str, Any]]], metric: str, subset: str = ALL, obj: str | None = None
+) -> list[Series]:
+    """One :class:`Series` per labelled evaluation for ``subset`` (``"all"`` or a bin name); empty ones skipped."""
+    out = []
+    for label, curves in evaluations:
+        c = subsets(curves, obj).get(subset)
+        if c is not None:
+            out.append(_series(label, c, metric))
+    return out
+
+
+def nonempty_subsets(evaluations: Sequence[Mapping[str, Any]], obj: str | None = None) -> list[str]:
+    """Subset names (``"all"`` first, then bins in file order) non-empty in at least one evaluation."""
+    names: list[str] = []
+    for curves in evaluations:
+        for name, c in subsets(curves, obj).items():
+            if c is not None and name not in names:
+                names.append(name)
+    return names
+
+
+def draw_panel(ax: Axes, series: Sequence[Series], metric: str, title: str, colours: Sequence[Any]) -> None:
+    """Step curves of ``series`` (one colour each) on ``ax``, labelled with their instance counts."""
+    m = METRICS[metric]
+    for s, colour in zip(series, colours, strict=True):
+        ax.step(s.thresholds, s.accuracy, where="post", color=colour, label=f"{s.label} (n={s.n})")
+    ax.set_xlim(0.0, float(max((s.thresholds[-1] for s in series), default=1.0)))
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel(m.xlabel)
+    ax.set_ylabel(m.ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if series:
+        ax.legend(fontsize="small", loc="lower right")
+
+
+def figure(rows: int, cols: int) -> tuple[Figure, NDArray[Any]]:
+    """``rows x cols`` panels of :data:`PANEL_IN` at :data:`DPI` on an Agg canvas: the figure and its axes."""
+    fig = Figure(figsize=(cols * PANEL_IN[0], rows * PANEL_IN[1]), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.asarray(fig.subplots(rows, cols, squeeze=False))
+    return fig, axes
+
+
+def save(fig: Figure, out_png: Path) -> Path:
+    """Write ``fig`` as a PNG (its parent folders made) at its own size; returns the path."""
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI, format="png")
+    return out
+
+
+def subset_colours(names: Sequence[str]) -> dict[str, Any]:
+    """Black for all instances, and for the bins (in order, light to heavy occlusion) viridis colours."""
+    bins = [n for n in names if n != ALL]
+    cmap = colormaps["viridis"]
+    return {ALL: "black", **{b: cmap(x) for b, x in zip(bins, np.linspace(0.0, 0.9, len(bins)), strict=True)}}
+
+
+def plot_bins(curves: Mapping[str, Any], metric: str, out_png: Path, objects: Sequence[str | None] = (None,)) -> Path:
+    """One panel per entry of ``objects`` (``None``: all objects pooled), one line per occlusion bin; a PNG."""
+    fig, axes = figure(1, len(objects))
+    for ax, obj in zip(axes[0], objects, strict=True):
+        colour_of = subset_colours(list(subsets(curves, obj)))
+        series = bin_series(curves, metric, obj)
+        title = obj if obj is not None else "all objects"
+        draw_panel(ax, series, metric, title, [colour_of[s.label] for s in series])
+    return save(fig, out_png)
+
+
+def plot_comparison(
+    evaluations: Sequence[tuple[str, Mapping[str, Any]]],
+    out_png: Path,
+    metrics: Sequence[str] = ("2d", "add"),
+    obj: str | None = None,
+) -> Path:
+    """Evaluations (label, curves) overlaid: a row per metric, a panel per subset non-empty in any; a PNG."""
+    if not evaluations:
+        raise PlotError("nothing to compare")
+    names = nonempty_subsets([c for _, c in evaluations], obj)
+    labels = [label for label, _ in evaluations]
+    if len(set(labels)) != len(labels):
+        raise PlotError(f"labels must be unique, got {labels}")
+    tab = colormaps["tab10"]
+    colour_of = {label: tab(i % 10) for i, label in enumerate(labels)}
+    fig, axes = figure(len(metrics), len(names))
+    for row, metric in zip(axes, metrics, strict=True):
+        for ax, subset in zip(row, names, strict=True):
+            series = method_series(evaluations, metric, subset, obj)
+            draw_panel(ax, series, metric, f"{obj or 'all objects'}: {subset}", [colour_of[s.label] for s in series])
+    return save(fig, out_png)
+
+
+def write_eval_plots(eval_dir: Path) -> list[Path]:
+    """``curves_2d.png`` and ``curves_add.png`` in ``eval_dir`` from its ``curves.json``: a panel for all objects
+    pooled, and one per object when there are several."""
+    curves = read_curves(eval_dir)
+    names = sorted(curves["objects"])
+    objects: list[str | None] = [None, *names] if len(names) > 1 else [names[0]] if names else [None]
+    return [plot_bins(curves, metric, Path(eval_dir) / m.file, objects) for metric, m in METRICS.items()]
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="patchpose plot-curves", description="Overlay the accuracy curves of several evaluations in one PNG."
+    )
+    p.add_argument("--eval", type=Path, nargs="+", required=True, metavar="DIR", help="patchpose eval --out dirs")
+    p.add_argument("--labels", nargs="+", default=None, help="one label per DIR (default: the folder names)")
+    p.add_argument("--out", type=Path, required=True, help="output PNG")
+    p.add_argument("--object", default=None, help="one object's curves (default: all objects pooled)")
+    p.add_argument("--metrics", nargs="+", choices=sorted(METRICS), default=["2d", "add"], help="rows of the figure")
+    return p.parse_args(list(argv))
+
+
+def main(argv: Sequence[str]) -> int:
+    args = parse_args(argv)
+    labels = args.labels if args.labels is not None else [d.name for d in args.eval]
+    try:
+        if len(labels) != len(args.eval):
+            raise PlotError(f"{len(labels)} labels for {len(args.eval)} evaluations")
+        evaluations = [(label, read_curves(d)) for label, d in zip(labels, args.eval, strict=True)]
+        out = plot_comparison(evaluations, args.out, args.metrics, args.object)
+    except PlotError as exc:
+        print(f"patchpose plot-curves: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
+__all__ = [
+    "METRICS",
+    "CurveMetric",
+    "PlotError",
+    "Series",
+    "bin_series",
+    "draw_panel",
+    "figure",
+    "main",
+    "method_series",
+    "nonempty_subsets",
+    "plot_bins",
+    "plot_comparison",
+    "read_curves",
+    "save",
+    "subset_colours",
+    "subsets",
+    "write_eval_plots",
+]
