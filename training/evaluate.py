@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -720,6 +721,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         choices=SAMPLINGS,
         help="patch centres: uniform in the region, or the oracle on the visible mask (needs --gt-region)",
     )
+    p.add_argument(
+        "--detector-models", type=Path, default=None, metavar="DIR",
+        help="holistic baselines: detect with the object's patch network in DIR (else they need --gt-region)",
+    )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
@@ -740,7 +745,11 @@ def main(argv: list[str]) -> int:
         progress=not args.no_progress,
         sampling=args.sampling,
     )
-    report = evaluate_split(args.dataset, args.models, args.out, config)
+    try:
+        report = evaluate_split(args.dataset, args.models, args.out, config, args.detector_models)
+    except EvaluationError as exc:
+        print(f"patchpose eval: {exc}", file=sys.stderr)
+        return 2
     if args.plots:
         from training.plots import write_eval_plots  # training.plots reads this module's outputs
 

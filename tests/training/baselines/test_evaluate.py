@@ -16,7 +16,7 @@ from training.baselines.config import preset
 from training.baselines.export import export_baseline
 from training.baselines.train import baseline_metadata
 from training.bop import BopDataset
-from training.evaluate import EvalConfig, EvalModel, EvaluationError, evaluate_models, gt_region, load_models
+from training.evaluate import EvalConfig, EvalModel, EvaluationError, evaluate_models, gt_region, load_models, main
 
 from ..fake_bop import OBJ_ID
 from .test_export import CAMERA, baseline_checkpoint
@@ -74,3 +74,16 @@ def test_load_models_builds_holistic_estimators_with_a_patch_detector(fake_bop: 
 
     with pytest.raises(EvaluationError, match="exactly one patch network"):
         load_models(baselines, [], EstimatorConfig(), detector_models_dir=baselines)
+
+
+def test_eval_cli_detects_for_baselines_with_detector_models_and_refuses_without(
+    fake_bop: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    baselines = tmp_path / "models_baselines"
+    export_baseline(baseline_checkpoint(tmp_path, "cpm"), baselines / "fake_cpm")
+    build_fixture_model(tmp_path / "models", "patchbox", obj_id=OBJ_ID)
+    args = ["--dataset", str(fake_bop), "--models", str(baselines), "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "no_detector")]) == 2
+    assert "--gt-region" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "ev"), "--detector-models", str(tmp_path / "models")]) == 0
+    assert (tmp_path / "ev" / "metrics.json").is_file()
