@@ -35,12 +35,13 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from service.detection import DetectionConfig, coverage_map, detect_centres
 from service.geometry import R_to_quat_wxyz
 from service.grid import Canvas, HeatmapGrid
 from service.heatmaps import (
+    Peaks,
     accumulate_sum,
     find_peaks,
     gaussian_window_mass,
@@ -68,6 +69,12 @@ class Region:
     y: int
     w: int
     h: int
+
+
+def square_region(centre_xy: ArrayLike, side_px: int) -> Region:
+    """The square region of side ``side_px`` centred on (the rounding of) ``centre_xy`` ``(x, y)`` px."""
+    cx, cy = (float(v) for v in np.asarray(centre_xy, dtype=np.float64).reshape(2))
+    return Region(x=round(cx - side_px / 2), y=round(cy - side_px / 2), w=side_px, h=side_px)
 
 
 @dataclass(frozen=True)
@@ -126,6 +133,33 @@ class Estimator(Protocol):
 
 
 @dataclass(frozen=True)
+class PeakScore:
+    """The pose score of the module docstring for ``(8, h, w)`` heatmaps of a model (computed once per model).
+
+    ``radius_cells`` is ``r = ceil(2 sigma_px / heatmap_scale_px)``, ``ideal_mass`` a training target's mass
+    in the ``(2r+1)^2`` window; calling it on maps and their peaks gives the mean of ``min(1, m_k / m_ideal)``.
+    """
+
+    radius_cells: int
+    ideal_mass: float
+
+    @classmethod
+    def of(cls, meta: ModelMetadata) -> PeakScore:
+        sigma_cells = meta.sigma_px / meta.heatmap_scale_px
+        radius = math.ceil(2.0 * sigma_cells)
+        return cls(radius, gaussian_window_mass(sigma_cells, radius, max(meta.heatmap_height, meta.heatmap_width)))
+
+    def __call__(self, maps: NDArray[np.float32], peaks: Peaks) -> float:
+        mass = peak_mass(maps, peaks, self.radius_cells)
+        return float(np.clip(mass / self.ideal_mass, 0.0, 1.0).mean())
+
+
+def request_K(K: ArrayLike | None, default: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A request's intrinsics ``K`` as a (3, 3) float64 array, or ``default`` (the model's camera) without one."""
+    return default if K is None else np.asarray(K, dtype=np.float64).reshape(3, 3)
+
+
+@dataclass(frozen=True)
 class EstimatorConfig:
     """Run-time knobs of the estimator (nothing about the model: that is in its metadata).
 
@@ -166,17 +200,15 @@ class PoseEstimator:
                 f"{self.grid.scale_px}px"
             )
         self._aggregate = get_aggregation(config.aggregation)
-        s = meta.heatmap_scale_px
-        self._score_radius = math.ceil(2.0 * meta.sigma_px / s)
-        self._ideal_mass = gaussian_window_mass(
-            meta.sigma_px / s, self._score_radius, max(meta.heatmap_height, meta.heatmap_width)
-        )
+        self._score = PeakScore.of(meta)
+        self._K = meta.camera.K()
+        self._corners_3d = meta.corners_3d()
 
     def _heatmaps(self, image_rgb: NDArray[np.uint8], centres: NDArray[np.int64]) -> NDArray[np.float32]:
         m = self.meta
         x = normalise(extract_patches(image_rgb, centres, m.patch_size), m.mean, m.std)
         out = np.asarray(self.predict(x))
-        want = (len(centres), m.num_corners, m.heatmap_height, m.heatmap_width)
+        want = (len(centres), *m.output_shape)
         if out.shape != want:
             raise PredictOutputError(f"predict returned heatmaps of shape {out.shape}, expected {want}")
         return out
@@ -212,15 +244,7 @@ class PoseEstimator:
         )
         coverage = coverage_map(placement, self.grid, canvas.shape)
         found = detect_centres(mass, coverage, canvas, self.grid, (W, H), cfg, m.num_corners)
-        side = m.region_size_px
-        out = [
-            Detection(
-                region=Region(x=round(d.xy[0] - side / 2), y=round(d.xy[1] - side / 2), w=side, h=side),
-                centre_xy=d.xy,
-                score=d.score,
-            )
-            for d in found
-        ]
+        out = [Detection(region=square_region(d.xy, m.region_size_px), centre_xy=d.xy, score=d.score) for d in found]
         t.infer_ms += infer * 1e3
         t.detect_ms += (time.perf_counter() - t0 - infer) * 1e3
         return out
@@ -245,10 +269,9 @@ class PoseEstimator:
         """
         check_image(image_rgb)
         H, W = image_rgb.shape[:2]
-        if centres is not None:
-            self._check_centres(centres, region, (W, H))
+        given = None if centres is None else self._check_centres(centres, region, (W, H))
         timings = Timings()
-        Km = self.meta.camera.K() if K is None else np.asarray(K, dtype=np.float64).reshape(3, 3)
+        Km = request_K(K, self._K)
         n = self.config.num_patches if num_patches is None else num_patches
         regions = (
             [region]
@@ -259,10 +282,9 @@ class PoseEstimator:
         results = []
         for reg in regions:
             ti = time.perf_counter()
-            if centres is None:
-                patch_centres = random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng)
-            else:
-                patch_centres = np.asarray(centres, dtype=np.int64)
+            patch_centres = (
+                random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng) if given is None else given
+            )
             hm = self._heatmaps(image_rgb, patch_centres)
             timings.infer_ms += (time.perf_counter() - ti) * 1e3
 
@@ -272,17 +294,18 @@ class PoseEstimator:
             canvas = Canvas.covering(patch_centres, self.grid)
             agg = self._aggregate(hm, canvas.placement(patch_centres, self.grid), canvas.shape)
             peaks = find_peaks(agg, canvas)
-            mass = peak_mass(agg, peaks, self._score_radius)
-            score = float(np.clip(mass / self._ideal_mass, 0.0, 1.0).mean())
+            score = self._score(agg, peaks)
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
 
-            pose = pose_from_corners(self.meta.corners_3d(), peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
+            pose = pose_from_corners(self._corners_3d, peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
             if pose is not None:
                 results.append(pose)
         return results, timings
 
-    def _check_centres(self, centres: NDArray[np.int64], region: Region | None, image_wh: tuple[int, int]) -> None:
-        """Reject given patch centres that are not (N >= 1, 2) lattice points inside the image, or lack a region."""
+    def _check_centres(
+        self, centres: NDArray[np.int64], region: Region | None, image_wh: tuple[int, int]
+    ) -> NDArray[np.int64]:
+        """The given patch centres as int64; rejects any not (N >= 1, 2) lattice points in the image, or no region."""
         if region is None:
             raise ValueError("given patch centres need a region")
         c = np.asarray(centres)
@@ -293,6 +316,7 @@ class PoseEstimator:
             raise ValueError(f"patch centres must be multiples of the heatmap scale {self.grid.scale_px}px")
         if (c < 0).any() or (c[:, 0] >= W).any() or (c[:, 1] >= H).any():
             raise ValueError(f"patch centres must lie inside the {W}x{H} image")
+        return c.astype(np.int64)
 
 
 def pose_from_corners(

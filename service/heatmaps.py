@@ -132,7 +132,9 @@ def aggregate_geometric(
     log_ratio = np.log(np.maximum(np.asarray(heatmaps, dtype=np.float32), GEOMETRIC_FLOOR * uniform) / uniform)
     out = accumulate_sum(log_ratio, placement, canvas_shape)
     out *= np.float32(1.0 / len(heatmaps))
-    return (uniform * np.exp(out)).astype(np.float32)
+    np.exp(out, out=out)
+    out *= uniform
+    return out
 
 
 AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType(

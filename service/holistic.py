@@ -38,7 +38,6 @@ output, its score is the fraction of the 8 corners that PnP keeps as inliers.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.estimator import (
+    PeakScore,
     PoseEstimator,
     PoseResult,
     PredictOutputError,
@@ -55,9 +55,11 @@ from service.estimator import (
     Timings,
     check_image,
     pose_from_corners,
+    request_K,
+    square_region,
 )
 from service.grid import Canvas
-from service.heatmaps import Peaks, find_peaks, gaussian_window_mass, peak_mass
+from service.heatmaps import Peaks, find_peaks
 from service.metadata import HOLISTIC_FAMILIES, ModelMetadata
 from service.patches import normalise
 from service.pnp import PnPConfig
@@ -97,12 +99,6 @@ class HolisticEstimatorConfig:
 def region_centre(region: Region) -> tuple[float, float]:
     """Centre ``(x, y)`` px of a region ``(x, y, w, h)``: ``(x + w / 2, y + h / 2)``."""
     return region.x + region.w / 2, region.y + region.h / 2
-
-
-def square_region(centre_xy: ArrayLike, side_px: int) -> Region:
-    """The square region of side ``side_px`` whose :func:`region_centre` is (the rounding of) ``centre_xy``."""
-    cx, cy = (float(v) for v in np.asarray(centre_xy, dtype=np.float64).reshape(2))
-    return Region(x=round(cx - side_px / 2), y=round(cy - side_px / 2), w=side_px, h=side_px)
 
 
 def region_affine(
@@ -223,11 +219,9 @@ class HolisticEstimator:
         self.config = config
         self.detector = detector
         self.input_size = meta.patch_size  # == meta.input_size (ModelMetadata checks it)
-        sigma_cells = meta.sigma_px / meta.heatmap_scale_px
-        self._score_radius = math.ceil(2.0 * sigma_cells)
-        self._ideal_mass = gaussian_window_mass(
-            sigma_cells, self._score_radius, max(meta.heatmap_height, meta.heatmap_width)
-        )
+        self._score = PeakScore.of(meta)
+        self._K = meta.camera.K()
+        self._corners_3d = meta.corners_3d()
 
     def _inputs(self, image_rgb: NDArray[np.uint8], centres: list[tuple[float, float]]) -> NDArray[np.float32]:
         m = self.meta
@@ -277,7 +271,7 @@ class HolisticEstimator:
         """
         check_image(image_rgb)
         timings = Timings()
-        Km = self.meta.camera.K() if K is None else np.asarray(K, dtype=np.float64).reshape(3, 3)
+        Km = request_K(K, self._K)
         found = [region] if region is not None else self.regions(image_rgb, max_instances, timings)
         if not found:
             return [], timings
@@ -295,14 +289,13 @@ class HolisticEstimator:
             if self.meta.family == "holistic-heatmap":
                 peaks = heatmap_peaks(o)
                 uv = normalised_from_cells(peaks.rc, h, w)
-                mass = peak_mass(o, peaks, self._score_radius)
-                score = float(np.clip(mass / self._ideal_mass, 0.0, 1.0).mean())
+                score = self._score(o, peaks)
             else:
                 uv = corners_from_output(o)
             xy = image_from_normalised(uv, c, side)
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
             region_c = square_region(c, side)
-            pose = pose_from_corners(self.meta.corners_3d(), xy, Km, self.config.pnp, rng, timings, region_c, score)
+            pose = pose_from_corners(self._corners_3d, xy, Km, self.config.pnp, rng, timings, region_c, score)
             if pose is not None:
                 results.append(pose)
         return results, timings

@@ -109,7 +109,7 @@ class ModelMetadata(BaseModel):
             if self.input_size is not None:
                 raise ValueError("input_size is a holistic model's field; patch-heatmap models have patch_size")
             return self
-        if self.input_size is None or self.input_size != self.patch_size:
+        if self.input_size != self.patch_size:
             raise ValueError(f"a {self.family} model needs input_size equal to patch_size, got {self.input_size}")
         cover = (self.heatmap_height * self.heatmap_scale_px, self.heatmap_width * self.heatmap_scale_px)
         if cover != (self.input_size, self.input_size):

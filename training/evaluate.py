@@ -32,8 +32,9 @@ import csv
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
@@ -62,11 +63,11 @@ RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 SAMPLINGS = ("uniform", "mask")
 """Patch sampling of :class:`EvalConfig`: the service's uniform sampling in the region, or the mask oracle."""
 TIMING_STAGES = ("detect", "infer", "accumulate", "pnp")
+"""Stages of :class:`service.estimator.Timings` reported in ``timing_ms`` (fields ``<stage>_ms``)."""
 IDENTITY = np.eye(4)[None]
 """The symmetry group of an object without symmetries: (1, 4, 4)."""
 SYMMETRY_STEPS = 360
 """Angles (1 degree apart) that sample a continuous symmetry for the symmetric 2D error."""
-"""Stages of :class:`service.estimator.Timings` reported in ``timing_ms`` (fields ``<stage>_ms``)."""
 
 
 class EvaluationError(RuntimeError):
@@ -294,18 +295,22 @@ def evaluate_frame(
     diameter_mm: float,
     config: EvalConfig,
     transforms: NDArray[np.float64] = IDENTITY,
-    masks_visib: Sequence[NDArray[np.bool_]] | None = None,
+    mask_visib: Callable[[int], NDArray[np.bool_]] | None = None,
 ) -> tuple[list[InstanceResult], list[ResultRow]]:
     """Run ``model`` on one frame and score every instance of its object in it.
 
     With ``config.gt_region`` each instance gets its own call on its region; an instance without visible
     pixels then has no region and is a failure without a call. ``config.sampling == "mask"`` needs
-    ``masks_visib``, the visible masks (H, W) of ``frame.instances`` (same order); an instance whose mask
-    holds no lattice point inside its region is then a failure without a call.
+    ``mask_visib``, which loads the visible mask (H, W) of instance ``k`` of ``frame.instances`` (asked only
+    for the visible instances of the model's object); an instance whose mask holds no lattice point inside
+    its region is then a failure without a call.
     """
     mine = [k for k, inst in enumerate(frame.instances) if inst.obj_id == model.meta.obj_id]
     instances = [frame.instances[k] for k in mine]
     seed = frame_seed(config.seed, frame)
+    oracle = config.sampling == "mask"
+    if oracle and config.gt_region and mask_visib is None:
+        raise EvaluationError("mask sampling needs the instances' visible masks")
     results: list[InstanceResult] = []
     rows: list[ResultRow] = []
     calls: list[tuple[list[GtInstance], Region | None, int, NDArray[np.int64] | None]] = [
@@ -317,29 +322,25 @@ def evaluate_frame(
             inst = frame.instances[k]
             region = gt_region(inst, model.meta.region_size_px) if is_visible(inst) else None
             centres = None
-            if region is not None and config.sampling == "mask":
-                if masks_visib is None:
-                    raise EvaluationError("mask sampling needs the instances' visible masks")
-                centres = oracle_centres(model, masks_visib[k], region, config.num_patches, [seed, k])
-            if region is None or (config.sampling == "mask" and centres is None):
+            if region is not None and oracle and mask_visib is not None:
+                centres = oracle_centres(model, mask_visib(k), region, config.num_patches, [seed, k])
+            if region is None or (oracle and centres is None):
                 results.append(score_instance(model, frame, inst, None, pts, diameter_mm, None, None))
             else:
                 calls.append(([inst], region, 1, centres))
     for targets, region, max_instances, centres in calls:
+        estimate = (
+            model.estimator.estimate if centres is None else partial(patch_estimator(model).estimate, centres=centres)
+        )
         start = time.perf_counter()
-        if centres is None:
-            poses, timings = model.estimator.estimate(
-                image_rgb,
-                K=frame.K,
-                region=region,
-                num_patches=config.num_patches,
-                seed=seed,
-                max_instances=max_instances,
-            )
-        else:
-            poses, timings = patch_estimator(model).estimate(
-                image_rgb, K=frame.K, region=region, seed=seed, max_instances=max_instances, centres=centres
-            )
+        poses, timings = estimate(
+            image_rgb,
+            K=frame.K,
+            region=region,
+            num_patches=config.num_patches,
+            seed=seed,
+            max_instances=max_instances,
+        )
         elapsed = time.perf_counter() - start
         rows += [
             ResultRow(frame.scene_id, frame.im_id, model.meta.obj_id, p.score, p.R_m2c, p.t_m2c, elapsed) for p in poses
@@ -552,21 +553,15 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         image = dataset.rgb(frame)
         for m in models:
             if key in wanted[m.meta.name]:
-                info = dataset.models_info[m.meta.obj_id]
-                masks = (
-                    [dataset.mask_visib(frame, k) for k in range(len(frame.instances))]
-                    if config.sampling == "mask"
-                    else None
-                )
                 res, rws = evaluate_frame(
                     m,
                     frame,
                     image,
                     pts[m.meta.obj_id],
-                    info.diameter_mm,
+                    dataset.models_info[m.meta.obj_id].diameter_mm,
                     config,
                     symmetry_transforms[m.meta.name],
-                    masks,
+                    partial(dataset.mask_visib, frame),
                 )
                 results += res
                 rows += rws
@@ -575,6 +570,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
         bar.set_postfix(poses=f"{n_posed}/{len(results)}", px5=f"{n_px5 / max(1, len(results)):.2f}")
     per_object = {}
     per_object_curves = {}
+    per_object_occlusion_curves = {}
     for m in models:
         mine = [r for r in results if r.model == m.meta.name]
         per_object[m.meta.name] = {
@@ -586,6 +582,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "by_occlusion": breakdown(mine),
         }
         per_object_curves[m.meta.name] = curves(mine)
+        per_object_occlusion_curves[m.meta.name] = curves_by_occlusion(mine)
     report = {
         "split": config.split,
         "config": {
@@ -617,9 +614,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "objects": per_object_curves,
             "overall": curves(results),
             "by_occlusion": {
-                "objects": {
-                    m.meta.name: curves_by_occlusion([r for r in results if r.model == m.meta.name]) for m in models
-                },
+                "objects": per_object_occlusion_curves,
                 "overall": curves_by_occlusion(results),
             },
         },

@@ -19,9 +19,8 @@ Writes into ``--out``:
   phase started from), and ``config.json`` lists the phases;
 * with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
   for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
-  the model plus the 2D reprojection rate minimised over the object's symmetries, recomputed from
-  ``EVAL_DIR/results.csv`` (the same number as the summary's for an object without symmetry; the one
-  that means something for the can, whose network predicts a canonical pose about its axis);
+  the model and its occlusion breakdown (for a symmetric object eval already measures the 2D error
+  against the closest symmetric ground truth);
 * with ``--samples ROOT:SPLIT:N`` (repeatable): ``samples/`` with the first ``N`` images of that BOP
   split showing the object (``<scene>_<im>.png``, RGB) and ``samples/gt.json``: per image file its
   BOP ground truth of the object (``K``, ``R_m2c``, ``t_m2c`` mm, ``obj_id``, ``visib_fract``, source).
@@ -112,12 +111,12 @@ def training_reachability(ckpt: Checkpoint, max_frames: int = 100) -> float | No
     return corner_reachability(pool, ckpt.network, np.random.default_rng(0))
 
 
-def training_phases(ckpt_path: Path) -> list[tuple[Path, Checkpoint]]:
-    """The checkpoints a model was trained through, oldest first, ending with ``ckpt_path``'s.
+def training_phases(ckpt_path: Path, ckpt: Checkpoint) -> list[tuple[Path, Checkpoint]]:
+    """The checkpoints a model was trained through, oldest first, ending with ``ckpt`` (read from ``ckpt_path``).
 
     Follows ``train["init"]`` (the ``--init`` checkpoint of a run) as long as those files exist.
     """
-    chain = [(Path(ckpt_path), load_checkpoint(ckpt_path))]
+    chain = [(Path(ckpt_path), ckpt)]
     while (parent := chain[-1][1].train.get("init")) and Path(parent).is_file():
         if any(Path(parent).resolve() == p.resolve() for p, _ in chain):
             raise ExportError(f"the --init chain of {ckpt_path} loops through {parent}")
@@ -277,7 +276,7 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     onnx_path = out_dir / MODEL_FILE
     export_onnx(ckpt, meta, onnx_path, opset)
     copy_run_files(mesh, ckpt_path, out_dir)
-    phases = training_phases(ckpt_path)
+    phases = training_phases(ckpt_path, ckpt)
     for k, (path, phase) in enumerate(phases[:-1], start=1):
         copy_phase_logs(path, phase.iteration, out_dir, f"phase{k}_")
     config = export_config(ckpt, meta)

@@ -13,6 +13,7 @@ A ``SIGTERM`` ends a run like Ctrl-C (:func:`interrupt_on_sigterm`), so a killed
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -60,6 +61,48 @@ class TrainConfig:
     val_images: int = 40
     val_detect: bool = False
     val_num_patches: int = 64
+
+
+def add_run_arguments(p: argparse.ArgumentParser, val_split_default: str) -> None:
+    """The command-line arguments every trainer shares: data, run directory, schedule, validation, workers."""
+    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root (training split inside)")
+    p.add_argument("--object", type=int, required=True, help="BOP object id")
+    p.add_argument("--out", type=Path, required=True, help="run directory (checkpoint, logs)")
+    p.add_argument("--iterations", type=int, default=TrainConfig.iterations)
+    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
+    p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iterations)
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
+    p.add_argument("--train-split", default="train")
+    p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
+    p.add_argument(
+        "--val-dataset", type=Path, default=None, help="BOP root of the held-out renders (default --dataset)"
+    )
+    p.add_argument("--val-split", default=val_split_default)
+    p.add_argument("--val-images", type=int, default=TrainConfig.val_images, help="0 disables validation")
+    p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
+    p.add_argument("--ckpt-every-s", type=float, default=TrainConfig.ckpt_every_s)
+    p.add_argument("--workers", type=int, default=TrainConfig.workers, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch threads of the training process")
+    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--no-progress", action="store_true")
+
+
+def train_config_from_args(args: argparse.Namespace, **fields: Any) -> TrainConfig:
+    """The :class:`TrainConfig` of :func:`add_run_arguments`' arguments (warm-up at most a tenth of the run)."""
+    return TrainConfig(
+        iterations=args.iterations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_iterations=min(args.warmup, max(args.iterations // 10, 1)),
+        seed=args.seed,
+        workers=args.workers,
+        threads=args.threads,
+        val_every=args.val_every,
+        val_images=args.val_images,
+        ckpt_every_s=args.ckpt_every_s,
+        **fields,
+    )
 
 
 def lr_at(iteration: int, cfg: TrainConfig) -> float:
@@ -229,7 +272,7 @@ def run_loop(
     net.train()
     iteration = start
     t_start = time.perf_counter()
-    t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
+    t_window, n_window, steps, loss_window = time.perf_counter(), 0, 0, 0.0
     last_ckpt = time.perf_counter()
     stream = iter(batches)
     try:
@@ -244,19 +287,19 @@ def run_loop(
             opt.step()
             iteration += 1
             n_window += n
+            steps += 1
             loss_window += float(loss.detach())
             bar.update(1)
             if iteration % cfg.log_every == 0 or iteration == cfg.iterations:
                 dt = time.perf_counter() - t_window
-                steps = n_window / n
                 rate = n_window * world_size / max(dt, 1e-9)
-                mean_loss = loss_window / max(steps, 1)
+                mean_loss = loss_window / steps
                 bar.set_postfix({"loss": f"{mean_loss:.4f}", rate_key: f"{rate:.0f}"})
                 if is_main:
                     elapsed = time.perf_counter() - t_start
                     log.writerow([iteration, f"{mean_loss:.6f}", f"{lr:.6g}", f"{rate:.1f}", f"{elapsed:.1f}"])
                     log_file.flush()
-                t_window, n_window, loss_window = time.perf_counter(), 0, 0.0
+                t_window, n_window, steps, loss_window = time.perf_counter(), 0, 0, 0.0
             if is_main and cfg.val_every and iteration % cfg.val_every == 0 and iteration < cfg.iterations:
                 save(ckpt_path, snapshot(iteration))
                 last_ckpt = time.perf_counter()

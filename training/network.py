@@ -110,7 +110,7 @@ class NetworkConfig:
 # σ = 16 px, the paper's 4 cells: with σ = 8 px (2 cells) the network had learnt next to nothing after
 # 1000 iterations (median 2D error 35 px on held-out renders), with 16 px it reached 20 px in 500.
 # Its decoder is ``direct`` (see the module docstring) and its encoder widths (24, 48, 96) were chosen by
-# timing the 2-core machine: 9.6 M multiply-accumulates per patch.
+# timing the 2-core machine: 7.1 M multiply-accumulates per patch (:func:`multiply_accumulates`).
 PRESETS: dict[str, NetworkConfig] = {
     "paper": NetworkConfig(
         preset="paper",

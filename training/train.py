@@ -56,11 +56,13 @@ from training.loop import (
     Batch,
     TrainConfig,
     TrainingError,
+    add_run_arguments,
     batch_loader,
     interrupt_on_sigterm,
     log_validation,
     resume_checkpoint,
     run_loop,
+    train_config_from_args,
 )
 from training.loop import lr_at as lr_at
 from training.network import (
@@ -405,19 +407,7 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
     region = region_size_from_frames(dataset, args.object, net_cfg.heatmap_scale_px)
     name = args.name or f"obj_{args.object:06d}"
     meta = model_metadata(name, info, net_cfg, camera_of(dataset), region, mesh_path.name)
-    cfg = TrainConfig(
-        iterations=args.iterations,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        warmup_iterations=min(args.warmup, max(args.iterations // 10, 1)),
-        seed=args.seed,
-        workers=args.workers,
-        threads=args.threads,
-        val_every=args.val_every,
-        val_images=args.val_images,
-        val_detect=args.val_detect,
-        ckpt_every_s=args.ckpt_every_s,
-    )
+    cfg = train_config_from_args(args, val_detect=args.val_detect)
     val_frames: list[ValFrame] = []
     val_points = None
     if args.val_images > 0:
@@ -455,15 +445,9 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="patchpose train", description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root (training split inside)")
-    p.add_argument("--object", type=int, required=True, help="BOP object id")
-    p.add_argument("--out", type=Path, required=True, help="run directory (checkpoint, logs)")
+    add_run_arguments(p, val_split_default="test")
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET, help="network preset")
     p.add_argument("--name", default=None, help="model name (default obj_XXXXXX)")
-    p.add_argument("--iterations", type=int, default=TrainConfig.iterations)
-    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    p.add_argument("--lr", type=float, default=TrainConfig.lr)
-    p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iterations)
     p.add_argument("--sigma-px", type=float, default=None, help="override the preset's target sigma (px)")
     p.add_argument("--batch-norm", action="store_true", help="batch normalisation after each convolution")
     p.add_argument("--decoder", choices=("residual", "direct"), default=None, help="override the preset's decoder")
@@ -478,7 +462,6 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "--output", choices=("linear", "softmax"), default=None,
         help="override the preset's output: linear + least squares (paper) or softmax + cross-entropy",
     )  # fmt: skip
-    p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
     p.add_argument(
         "--init", type=Path, default=None, metavar="CKPT",
         help="start from this checkpoint's weights (same network) with a fresh optimiser and schedule",
@@ -487,23 +470,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "--rotation-deg", type=float, default=AugmentConfig.rotation_deg,
         help=f"patch in-plane rotation augmentation, ± degrees (default {AugmentConfig.rotation_deg:g})",
     )  # fmt: skip
-    p.add_argument("--train-split", default="train")
-    p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
     p.add_argument("--frames-per-batch", type=int, default=SamplingConfig.frames_per_batch)
     p.add_argument("--background-fraction", type=float, default=SamplingConfig.background_photo_fraction)
-    p.add_argument(
-        "--val-dataset", type=Path, default=None, help="BOP root of the held-out renders (default --dataset)"
-    )
-    p.add_argument("--val-split", default="test")
-    p.add_argument("--val-images", type=int, default=TrainConfig.val_images, help="0 disables validation")
-    p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
     p.add_argument("--val-detect", action="store_true", help="validate with detection in the loop")
-    p.add_argument("--ckpt-every-s", type=float, default=TrainConfig.ckpt_every_s)
-    p.add_argument("--workers", type=int, default=TrainConfig.workers, help="DataLoader worker processes")
-    p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch threads of the training process")
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--no-augment", action="store_true", help="no patch-level augmentation")
-    p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from service.estimator import PoseEstimator, PredictOutputError, Region
+from service.estimator import PoseEstimator, PredictOutputError, Region, square_region
 from service.geometry import bbox_corners, diameter, project, quat_wxyz_to_R, rotation_angle_deg
 from service.holistic import (
     HolisticEstimator,
@@ -25,7 +25,6 @@ from service.holistic import (
     pose_estimator_detector,
     region_affine,
     region_centre,
-    square_region,
 )
 from service.metadata import ModelMetadata
 from tests.onnx_fixture import build_fixture_model, fixture_metadata

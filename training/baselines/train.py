@@ -55,11 +55,13 @@ from training.loop import (
     Batch,
     TrainConfig,
     TrainingError,
+    add_run_arguments,
     batch_loader,
     interrupt_on_sigterm,
     log_validation,
     resume_checkpoint,
     run_loop,
+    train_config_from_args,
 )
 from training.network import PRESETS as PATCH_PRESETS
 from training.symmetry import object_symmetry
@@ -136,8 +138,7 @@ class BaselineInputs:
     pool: RegionPool
     meta: ModelMetadata
     mesh_path: str
-    val_dataset: BopDataset | None
-    val_images: int
+    val_dataset: BopDataset | None  # None: no validation (``--val-images 0``)
     extra: dict[str, Any]
 
 
@@ -162,13 +163,10 @@ def run_training(
 
     def run_validation(iteration: int) -> None:
         val_dataset = inputs.val_dataset
-        if val_dataset is None or inputs.val_images <= 0:
+        if val_dataset is None or cfg.val_images <= 0:
             return
         log_validation(
-            run_dir,
-            iteration,
-            net,
-            lambda: validate(net, inputs.meta, val_dataset, inputs.val_images, device, cfg.seed),
+            run_dir, iteration, net, lambda: validate(net, inputs.meta, val_dataset, cfg.val_images, device, cfg.seed)
         )
 
     return run_loop(
@@ -203,18 +201,7 @@ def prepare_run(args: argparse.Namespace) -> tuple[BaselineInputs, TrainConfig]:
     mesh_path = dataset.model_path(args.object)
     name = args.name or f"obj_{args.object:06d}_{args.kind}"
     meta = baseline_metadata(name, info, config, camera_of(dataset), side, mesh_path.name)
-    cfg = TrainConfig(
-        iterations=args.iterations,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        warmup_iterations=min(args.warmup, max(args.iterations // 10, 1)),
-        seed=args.seed,
-        workers=args.workers,
-        threads=args.threads,
-        val_every=args.val_every,
-        val_images=args.val_images,
-        ckpt_every_s=args.ckpt_every_s,
-    )
+    cfg = train_config_from_args(args)
     val_dataset = BopDataset(args.val_dataset or args.dataset, args.val_split) if args.val_images > 0 else None
     extra = {
         "kind": args.kind,
@@ -227,23 +214,14 @@ def prepare_run(args: argparse.Namespace) -> tuple[BaselineInputs, TrainConfig]:
         "val_split": args.val_split,
         "distance_range_mm": distance_range_mm(dataset, args.object),
     }
-    inputs = BaselineInputs(
-        config, sampling, pool, meta, str(mesh_path.resolve()), val_dataset, args.val_images, extra
-    )  # fmt: skip
-    return inputs, cfg
+    return BaselineInputs(config, sampling, pool, meta, str(mesh_path.resolve()), val_dataset, extra), cfg
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="patchpose train-baseline", description=__doc__.splitlines()[0])
+    add_run_arguments(p, val_split_default="val")
     p.add_argument("--kind", choices=sorted(PRESETS), required=True, help="bb8 (corner regression) or cpm (heatmaps)")
-    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root (training split inside)")
-    p.add_argument("--object", type=int, required=True, help="BOP object id")
-    p.add_argument("--out", type=Path, required=True, help="run directory (checkpoint, logs)")
     p.add_argument("--name", default=None, help="model name (default obj_XXXXXX_KIND)")
-    p.add_argument("--iterations", type=int, default=TrainConfig.iterations)
-    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    p.add_argument("--lr", type=float, default=TrainConfig.lr)
-    p.add_argument("--warmup", type=int, default=TrainConfig.warmup_iterations)
     p.add_argument("--input-size", type=int, default=None, help="override the preset's network input side (px)")
     p.add_argument("--region-scale", type=float, default=None, help="override the preset's region side factor")
     p.add_argument(
@@ -252,20 +230,6 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument("--rotation-deg", type=float, default=AugmentConfig.rotation_deg, help="in-plane rotation, ± deg")
     p.add_argument("--no-augment", action="store_true", help="no rotation-scale, HSV or noise augmentation")
-    p.add_argument("--resume", action="store_true", help="continue RUN_DIR/ckpt.pt when it exists")
-    p.add_argument("--train-split", default="train")
-    p.add_argument("--max-frames", type=int, default=None, help="use at most N training images")
-    p.add_argument(
-        "--val-dataset", type=Path, default=None, help="BOP root of the held-out renders (default --dataset)"
-    )
-    p.add_argument("--val-split", default="val")
-    p.add_argument("--val-images", type=int, default=TrainConfig.val_images, help="0 disables validation")
-    p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
-    p.add_argument("--ckpt-every-s", type=float, default=TrainConfig.ckpt_every_s)
-    p.add_argument("--workers", type=int, default=TrainConfig.workers, help="DataLoader worker processes")
-    p.add_argument("--threads", type=int, default=TrainConfig.threads, help="torch threads of the training process")
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
-    p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
 
 

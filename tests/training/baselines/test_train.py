@@ -12,7 +12,7 @@ import pytest
 from training.baselines.checkpoint import load_holistic_checkpoint
 from training.baselines.train import main
 from training.checkpoint import CHECKPOINT_FILE
-from training.train import TRAIN_LOG, VAL_LOG
+from training.loop import TRAIN_LOG, VAL_LOG
 
 from ..fake_bop import OBJ_ID
 
@@ -26,7 +26,9 @@ def _args(root: Path, out: Path, kind: str, iterations: int) -> list[str]:
 
 
 @pytest.mark.parametrize("kind", ["bb8", "cpm"])
-def test_train_baseline_writes_checkpoint_logs_and_resumes(fake_bop: Path, tmp_path: Path, kind: str) -> None:
+def test_train_baseline_writes_checkpoint_logs_and_resumes(
+    fake_bop: Path, tmp_path: Path, kind: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
     assert main(_args(fake_bop, out, kind, 3)) == 0
     ckpt = load_holistic_checkpoint(out / CHECKPOINT_FILE)
@@ -44,9 +46,12 @@ def test_train_baseline_writes_checkpoint_logs_and_resumes(fake_bop: Path, tmp_p
     assert 0.0 <= vals[-1]["proj_2d_5px"] <= 1.0
     # an existing run is never overwritten silently; --resume continues it
     assert main(_args(fake_bop, out, kind, 5)) == 2
+    assert "pass --resume" in capsys.readouterr().err
     assert main([*_args(fake_bop, out, kind, 5), "--resume"]) == 0
     resumed = load_holistic_checkpoint(out / CHECKPOINT_FILE)
     assert resumed.iteration == 5
     assert any(not np.array_equal(resumed.model[k], ckpt.model[k]) for k in ckpt.model)
     # a different network is refused
+    capsys.readouterr()
     assert main([*_args(fake_bop, out, kind, 6), "--resume", "--input-size", "32"]) == 2
+    assert "was trained with" in capsys.readouterr().err
