@@ -8,13 +8,36 @@ patches (:mod:`service.patches`), calls ``predict`` once, aggregates the transla
 (:mod:`service.heatmaps`, rule ``EstimatorConfig.aggregation``), takes the refined per-corner peaks
 and solves PnP + RANSAC + refinement (:mod:`service.pnp`). A region whose PnP fails yields no pose.
 
-**Pose score** (``PoseResult.score`` in ``[0, 1]``): the mean over the 8 corners of
+**Pose rule** (``EstimatorConfig.pose_rule``, one of :data:`POSE_RULES`): ``"global"`` (the paper's
+section 4.2, the default) solves PnP on each corner's global maximum; ``"multi"`` (the paper's future
+work) keeps up to ``max_hypotheses`` local maxima per corner (:func:`service.hypotheses.local_maxima`)
+and returns the better supported of the global-maxima pose and one RANSAC over all hypotheses
+(:func:`service.hypotheses.pose_from_hypotheses`). ``PoseResult.corners_2d`` are the 8 points the
+returned pose was solved with: the global maxima for ``"global"`` (and for ``"multi"`` when that
+candidate wins), else per corner the hypothesis RANSAC kept (nearest the pose's projection), or, for
+a corner RANSAC rejected, its hypothesis nearest the projection. ``inliers`` counts corners.
+
+**Sampling** (``EstimatorConfig.sampling``, one of :data:`SAMPLING_RULES`): ``"uniform"`` (the paper)
+draws the ``n`` centres uniformly among the region's lattice points; ``"guided"`` (the paper's future
+work) spends ``n1 = ceil(n / 2)`` of them uniformly, scores each first-pass patch's evidence of being on
+the object (:func:`service.sampling.patch_objectness`: 1 for the uniform "not on the object" map) and
+draws the other ``n - n1`` near the best ``guided_keep_fraction`` of them
+(:func:`service.sampling.guided_centres`, within half a patch); all ``n`` heatmaps are aggregated. Two
+``predict`` calls per region. When no first-pass patch carries evidence (or no lattice point is left
+near those that do) there is nothing to be guided by and the second pass is drawn uniformly too:
+by definition, not as an error recovery.
+
+**Pose score** (``PoseResult.score`` in ``[0, 1]``): the product of the heatmap agreement
+(:class:`PeakScore`) and the pose's rigid consistency with its corners
+(:func:`service.confidence.corner_consistency`: ``exp(-r / (0.05 d))``, ``r`` the worst corner's
+reprojection residual, ``d`` the projected box diagonal). The agreement is the mean over the 8 corners of
 ``min(1, m_k / m_ideal)`` where ``m_k`` is the mass of the aggregated (mean) heatmap of corner ``k``
 in the ``(2r+1)^2`` window around its peak, ``r = ceil(2 sigma_px / scale_px)`` cells, and
 ``m_ideal`` the mass a single training target (unit-mass Gaussian of std ``sigma_px``) has in that
 window. It is 1 when every patch puts the same Gaussian at the same place, falls with the fraction
 of patches that disagree or predict uniform maps (about ``(2r+1)^2 / (h w)`` for all-uniform maps),
-so it rises with agreement between patches.
+so it rises with agreement between patches. ``"multi"`` keeps the global peaks' agreement and takes the
+consistency of the pose it returns.
 
 **Detection** (:meth:`PoseEstimator.detect`): the sliding window of ``detect_stride_px`` over the
 whole frame goes through ``predict`` in chunks of ``max_patches_per_call``; the corner-summed
@@ -23,7 +46,8 @@ centres (normalised score: 1 where patches carry no evidence, see that module).
 
 **Timings** (ms, accumulated over one call): ``infer_ms`` cutting + normalising patches and the
 ``predict`` calls (detection's included); ``detect_ms`` the rest of detection (accumulation, score
-map, components); ``accumulate_ms`` the pose stage's aggregation, peaks and score; ``pnp_ms`` PnP.
+map, components); ``accumulate_ms`` the pose stage's aggregation, peaks (and local maxima) and score;
+``pnp_ms`` PnP (for ``"multi"``: every candidate solve and the support that picks one).
 """
 
 from __future__ import annotations
@@ -37,6 +61,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from service.confidence import corner_consistency
 from service.detection import DetectionConfig, coverage_map, detect_centres
 from service.geometry import R_to_quat_wxyz
 from service.grid import Canvas, HeatmapGrid
@@ -48,13 +73,27 @@ from service.heatmaps import (
     get_aggregation,
     peak_mass,
 )
+from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_maxima, pose_from_hypotheses
 from service.metadata import ModelMetadata
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig, PnPError, solve_pnp
-from service.sampling import random_centres, sliding_window_centres
+from service.sampling import (
+    NoEvidenceError,
+    NoLatticePointError,
+    guided_centres,
+    patch_objectness,
+    random_centres,
+    sliding_window_centres,
+)
 
 Predict = Callable[[NDArray[np.float32]], NDArray[np.float32]]
 """Normalised patches ``(N, 3, P, P)`` float32 -> heatmaps ``(N, 8, H, W)`` float32."""
+
+POSE_RULES = ("global", "multi")
+"""Names of ``EstimatorConfig.pose_rule`` (see the module docstring)."""
+
+SAMPLING_RULES = ("uniform", "guided")
+"""Names of ``EstimatorConfig.sampling`` (see the module docstring)."""
 
 
 class PredictOutputError(ValueError):
@@ -88,7 +127,7 @@ class Detection:
 
 @dataclass(frozen=True)
 class PoseResult:
-    """One object pose: ``R_m2c`` (3, 3), ``t_m2c`` (3,) mm, the 8 peaks ``corners_2d`` (8, 2) px used for PnP."""
+    """One object pose: ``R_m2c`` (3, 3), ``t_m2c`` (3,) mm, the 8 points ``corners_2d`` (8, 2) px solved with."""
 
     R_m2c: NDArray[np.float64]
     t_m2c: NDArray[np.float64]
@@ -172,6 +211,16 @@ class EstimatorConfig:
         aggregation: name of a registered aggregation rule (``service.heatmaps.AGGREGATION_RULES``).
         max_patches_per_call: largest batch handed to ``predict`` during detection.
         pnp: PnP / RANSAC settings.
+        pose_rule: ``"global"`` (each corner's global maximum) or ``"multi"`` (local maxima), see the
+            module docstring.
+        sampling: ``"uniform"`` or ``"guided"`` patch centres, see the module docstring.
+        guided_keep_fraction: ``"guided"``: the fraction of first-pass patches (best evidence first) whose
+            neighbourhoods the second pass samples, in ``(0, 1]``.
+        max_hypotheses: ``"multi"``: local maxima kept per corner at most (``>= 1``; 1 is ``"global"``).
+        hypothesis_min_ratio: ``"multi"``: a local maximum must reach this fraction of its corner's global
+            maximum (in ``[0, 1]``).
+        hypothesis_nms_cells: ``"multi"``: a local maximum dominates the window of this radius in heatmap
+            cells (Chebyshev, ``>= 1``), so a corner's hypotheses lie more than this apart.
     """
 
     num_patches: int = 64
@@ -182,6 +231,12 @@ class EstimatorConfig:
     aggregation: str = "mean"
     max_patches_per_call: int = 256
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    pose_rule: str = "global"
+    sampling: str = "uniform"
+    guided_keep_fraction: float = 0.5
+    max_hypotheses: int = 3
+    hypothesis_min_ratio: float = 0.3
+    hypothesis_nms_cells: int = 2
 
 
 class PoseEstimator:
@@ -200,6 +255,13 @@ class PoseEstimator:
                 f"{self.grid.scale_px}px"
             )
         self._aggregate = get_aggregation(config.aggregation)
+        if config.pose_rule not in POSE_RULES:
+            raise ValueError(f"unknown pose rule {config.pose_rule!r}; known: {list(POSE_RULES)}")
+        if config.sampling not in SAMPLING_RULES:
+            raise ValueError(f"unknown sampling rule {config.sampling!r}; known: {list(SAMPLING_RULES)}")
+        if not 0.0 < config.guided_keep_fraction <= 1.0:
+            raise ValueError(f"guided_keep_fraction must lie in (0, 1], got {config.guided_keep_fraction}")
+        check_hypothesis_params(config.max_hypotheses, config.hypothesis_min_ratio, config.hypothesis_nms_cells)
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -282,25 +344,99 @@ class PoseEstimator:
         results = []
         for reg in regions:
             ti = time.perf_counter()
-            patch_centres = (
-                random_centres((reg.x, reg.y, reg.w, reg.h), (W, H), n, self.grid, rng) if given is None else given
-            )
-            hm = self._heatmaps(image_rgb, patch_centres)
+            if given is not None:
+                patch_centres, hm = given, self._checked_heatmaps(image_rgb, given)
+            else:
+                patch_centres, hm = self._sample(image_rgb, reg, n, rng)
             timings.infer_ms += (time.perf_counter() - ti) * 1e3
 
             ta = time.perf_counter()
-            if not np.isfinite(hm).all():
-                raise PredictOutputError("predict returned non-finite heatmaps")
             canvas = Canvas.covering(patch_centres, self.grid)
             agg = self._aggregate(hm, canvas.placement(patch_centres, self.grid), canvas.shape)
             peaks = find_peaks(agg, canvas)
             score = self._score(agg, peaks)
+            hyps = None if self.config.pose_rule == "global" else self._hypotheses(agg, canvas)
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
 
-            pose = pose_from_corners(self._corners_3d, peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
+            if hyps is None:
+                pose = pose_from_corners(self._corners_3d, peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
+            else:
+                pose = self._pose_from_hypotheses(hyps, agg, canvas, Km, rng, timings, reg, score)
             if pose is not None:
                 results.append(pose)
         return results, timings
+
+    def _checked_heatmaps(self, image_rgb: NDArray[np.uint8], centres: NDArray[np.int64]) -> NDArray[np.float32]:
+        hm = self._heatmaps(image_rgb, centres)
+        if not np.isfinite(hm).all():
+            raise PredictOutputError("predict returned non-finite heatmaps")
+        return hm
+
+    def _sample(
+        self, image_rgb: NDArray[np.uint8], reg: Region, n: int, rng: np.random.Generator
+    ) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        """``n`` patch centres ``(n, 2)`` in ``reg`` by the configured sampling rule, and their heatmaps."""
+        H, W = image_rgb.shape[:2]
+        box = (reg.x, reg.y, reg.w, reg.h)
+        if self.config.sampling == "uniform" or n < 2:
+            c = random_centres(box, (W, H), n, self.grid, rng)
+            return c, self._checked_heatmaps(image_rgb, c)
+        n1 = (n + 1) // 2
+        c1 = random_centres(box, (W, H), n1, self.grid, rng)
+        hm1 = self._checked_heatmaps(image_rgb, c1)
+        try:
+            c2 = guided_centres(
+                c1,
+                patch_objectness(hm1),
+                box,
+                (W, H),
+                n - n1,
+                self.grid,
+                rng,
+                keep_fraction=self.config.guided_keep_fraction,
+                radius_px=self.meta.patch_size // 2,
+            )
+        except (NoEvidenceError, NoLatticePointError):
+            c2 = random_centres(box, (W, H), n - n1, self.grid, rng)
+        hm2 = self._checked_heatmaps(image_rgb, c2)
+        return np.concatenate([c1, c2]), np.concatenate([hm1, hm2])
+
+    def _hypotheses(self, agg: NDArray[np.float32], canvas: Canvas) -> CornerHypotheses:
+        c = self.config
+        return local_maxima(agg, canvas, c.max_hypotheses, c.hypothesis_min_ratio, c.hypothesis_nms_cells)
+
+    def _pose_from_hypotheses(
+        self,
+        hyps: CornerHypotheses,
+        agg: NDArray[np.float32],
+        canvas: Canvas,
+        K: NDArray[np.float64],
+        rng: np.random.Generator,
+        timings: Timings,
+        region: Region,
+        score: float,
+    ) -> PoseResult | None:
+        """The ``"multi"`` rule's pose (module docstring); draws one RANSAC seed from ``rng`` as ``"global"`` does."""
+        tp = time.perf_counter()
+        seed = int(rng.integers(0, 2**31 - 1))
+        try:
+            chosen = pose_from_hypotheses(self._corners_3d, hyps, agg, canvas, K, self.config.pnp, seed=seed)
+        except PnPError:
+            chosen = None
+        timings.pnp_ms += (time.perf_counter() - tp) * 1e3
+        if chosen is None:
+            return None
+        consistency = corner_consistency(
+            self._corners_3d, chosen.corners_2d, K, chosen.result.R_m2c, chosen.result.t_m2c
+        )
+        return PoseResult(
+            R_m2c=chosen.result.R_m2c,
+            t_m2c=chosen.result.t_m2c,
+            corners_2d=chosen.corners_2d,
+            score=score * consistency,
+            inliers=int(chosen.result.inliers.sum()),
+            region=region,
+        )
 
     def _check_centres(
         self, centres: NDArray[np.int64], region: Region | None, image_wh: tuple[int, int]
@@ -332,7 +468,8 @@ def pose_from_corners(
     """PnP + RANSAC (:func:`service.pnp.solve_pnp`) on the 8 corners ``corners_2d`` (8, 2) px of ``region``.
 
     The RANSAC seed is drawn from ``rng``; the time goes to ``timings.pnp_ms``. ``None`` when PnP fails.
-    ``score`` defaults to the fraction of the corners PnP keeps as inliers (a network without confidence).
+    The pose's score is ``score`` (default: the fraction of the corners PnP keeps as inliers, for a network
+    without confidence) times :func:`service.confidence.corner_consistency` of the pose and ``corners_2d``.
     """
     tp = time.perf_counter()
     try:
@@ -342,11 +479,12 @@ def pose_from_corners(
     timings.pnp_ms += (time.perf_counter() - tp) * 1e3
     if pose is None:
         return None
+    base = float(pose.inliers.mean()) if score is None else score
     return PoseResult(
         R_m2c=pose.R_m2c,
         t_m2c=pose.t_m2c,
         corners_2d=corners_2d,
-        score=float(pose.inliers.mean()) if score is None else score,
+        score=base * corner_consistency(corners_3d, corners_2d, K, pose.R_m2c, pose.t_m2c),
         inliers=int(pose.inliers.sum()),
         region=region,
     )

@@ -14,6 +14,28 @@ by an *aggregation rule*, looked up by name in :data:`AGGREGATION_RULES`:
   cells a patch does not cover get ratio 1 from it (no evidence). The canvas is
   ``u * exp(mean_n log(max(h_n, floor) / u))``: where the mean multiplies evidence only where every
   patch agrees a little, the product intersects the patches' broad, position-ambiguous blobs.
+* ``"median"``: the per-cell median over the ``N`` patches' values (the mean of the two middle values
+  for even ``N``).
+* ``"trimmed"``: the per-cell symmetric trimmed mean: the ``t = floor(N * TRIM_FRACTION)`` lowest and
+  ``t`` highest of the ``N`` values are dropped and the rest averaged (``t`` is capped so that at least
+  one value is kept; ``N = 1`` returns that patch's value).
+
+The two robust rules read a cell a patch's heatmap does not cover as "no information" from that
+patch, i.e. the patch contributes the **uniform value** ``u = 1 / (h w)`` there (the training target
+of a patch that sees no corner is the uniform map). For ``"mean"`` this would only add the offset
+``u * (N - n_cell) / N`` to a cell covered by ``n_cell`` patches: a fixed pattern over the cells, the same
+for every channel, independent of the heatmaps. Order statistics are not linear, though, so they need
+a value from every patch at every cell, and which value changes the answer: counting 0 (as ``"mean"``
+does) would be a confident "the corner is not here" vote, so wherever fewer than half the patches
+reach, the median would be 0, and a rule over only the covering patches would let a cell near the
+canvas border, reached by one or two patches, be decided by those alone. With ``u`` a patch that does not
+see a cell neither supports nor opposes it, exactly like a patch that sees it and answers uniformly.
+Both rules build the filled stack ``(N, K, R, C)`` float32 (``N * K * R * C * 4`` bytes, about 25 MB for
+64 patches of 8 corners on a 110 x 110 canvas) and reduce it along the patch axis in place
+(``np.median(overwrite_input=True)`` / ``ndarray.partition``). Robustness: if at a cell at most ``t`` patches
+(``"trimmed"``), or fewer than half of them (``"median"``), give outlying values, the result there stays
+within the range of the other patches' values, however confident the outliers are; under the mean a
+single patch whose peak is about ``N - 1`` times the majority's takes the argmax.
 
 A rule receives the whole stack ``(N, 8, h, w)`` and the placements, not running sums, so robust
 rules that need every contribution of a cell (trimmed mean, median, geometric mean in log space)
@@ -21,7 +43,8 @@ fit the same seam: add a function with the :data:`AggregationRule` signature to 
 
 Peaks (:func:`find_peaks`) are the per-corner global maxima of the aggregated canvas, refined to
 sub-cell precision by a 2D quadratic least-squares fit to the logarithm of the 3x3 neighbourhood
-(exact for a sampled Gaussian peak, the shape of the training targets). Values are floored at
+(exact for a sampled Gaussian peak, the shape of the training targets; :func:`refine_subcell`, shared
+with the local maxima of :mod:`service.hypotheses`). Values are floored at
 ``1e-6`` of the peak before the logarithm so the fit exists for non-positive network outputs.
 Where the fit cannot be made the peak stays at the cell centre along that axis and the corner is
 reported with ``refined = False`` (never silently):
@@ -137,10 +160,78 @@ def aggregate_geometric(
     return out
 
 
+TRIM_FRACTION = 0.2
+"""Fraction of the ``N`` per-cell values dropped from each side by the ``"trimmed"`` rule (floored count)."""
+
+
+def uniform_filled_stack(
+    heatmaps: NDArray[np.floating], placement: NDArray[np.int64], canvas_shape: tuple[int, int]
+) -> NDArray[np.float32]:
+    """Every patch's translated heatmaps on the whole canvas, ``u = 1 / (h w)`` where it says nothing.
+
+    Args:
+        heatmaps: ``(N, K, h, w)`` per-patch heatmaps, ``N >= 1`` (any float dtype; copied as float32).
+        placement: ``(N, 2)`` canvas cell ``(row, col)`` of each heatmap's cell ``(0, 0)``.
+        canvas_shape: ``(R, C)`` cells; every heatmap must fit entirely.
+
+    Returns:
+        ``(N, K, R, C)`` float32: ``stack[n, k, r_n + i, c_n + j] = heatmaps[n, k, i, j]``, ``u`` elsewhere.
+    """
+    if heatmaps.ndim != 4:
+        raise ValueError(f"expected heatmaps (N, K, h, w), got shape {heatmaps.shape}")
+    n, k, h, w = heatmaps.shape
+    if n == 0:
+        raise ValueError("an order statistic of no heatmaps is undefined")
+    pl = np.asarray(placement, dtype=np.int64).reshape(-1, 2)
+    if len(pl) != n:
+        raise ValueError(f"{n} heatmaps but {len(pl)} placements")
+    _check_placement((h, w), pl, canvas_shape)
+    stack = np.full((n, k, *canvas_shape), 1.0 / (h * w), dtype=np.float32)
+    for i, (r, c) in enumerate(pl):
+        stack[i, :, r : r + h, c : c + w] = heatmaps[i]
+    return stack
+
+
+def aggregate_median(
+    heatmaps: NDArray[np.float32], placement: NDArray[np.int64], canvas_shape: tuple[int, int]
+) -> NDArray[np.float32]:
+    """The ``"median"`` rule: per-cell median over the ``N >= 1`` patches of :func:`uniform_filled_stack`."""
+    stack = uniform_filled_stack(heatmaps, placement, canvas_shape)
+    return np.median(stack, axis=0, overwrite_input=True).astype(np.float32, copy=False)
+
+
+def trim_count(n: int, fraction: float = TRIM_FRACTION) -> int:
+    """Values dropped from *each* side of ``n`` by the trimmed mean: ``floor(n fraction)``, capped at ``(n - 1) // 2``.
+
+    The cap keeps at least one value (``n = 1`` gives 0).
+    """
+    return min(int(np.floor(n * fraction)), (n - 1) // 2)
+
+
+def aggregate_trimmed(
+    heatmaps: NDArray[np.float32], placement: NDArray[np.int64], canvas_shape: tuple[int, int]
+) -> NDArray[np.float32]:
+    """The ``"trimmed"`` rule: per-cell mean of the middle ``N - 2 t`` values, ``t = trim_count(N)``, ``N >= 1``.
+
+    Values as in :func:`uniform_filled_stack`; ``t = 0`` is the plain mean of the filled stack.
+    """
+    stack = uniform_filled_stack(heatmaps, placement, canvas_shape)
+    n = len(stack)
+    t = trim_count(n)
+    if t:
+        stack.partition([t, n - 1 - t], axis=0)
+    return stack[t : n - t].mean(axis=0, dtype=np.float32)
+
+
 AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType(
-    {"mean": aggregate_mean, "geometric": aggregate_geometric}
+    {
+        "mean": aggregate_mean,
+        "geometric": aggregate_geometric,
+        "median": aggregate_median,
+        "trimmed": aggregate_trimmed,
+    }
 )
-"""Registered aggregation rules by name (read-only; add robust rules here)."""
+"""Registered aggregation rules by name (read-only; add new rules here)."""
 
 
 def get_aggregation(name: str) -> AggregationRule:
@@ -202,14 +293,39 @@ def find_peaks(canvas_values: NDArray[np.floating], canvas: Canvas) -> Peaks:
     v = np.asarray(canvas_values)
     if v.ndim != 3 or tuple(v.shape[1:]) != tuple(canvas.shape):
         raise ValueError(f"canvas values {v.shape} do not match the canvas shape {canvas.shape}")
-    k, rows, cols = v.shape
+    k, _, cols = v.shape
     flat = v.reshape(k, -1).argmax(axis=1)
     r, c = np.divmod(flat, cols)
     ch = np.arange(k)
+    cell = np.stack([r, c], axis=1).astype(np.int64)
+    rc, refined = refine_subcell(v, ch, cell)
+    peak = v[ch, r, c].astype(np.float64)
+    return Peaks(xy=canvas.cell_to_image(rc), rc=rc, cell=cell, value=peak, refined=refined)
+
+
+def refine_subcell(
+    canvas_values: NDArray[np.floating], channel: NDArray[np.int64], cell: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Sub-cell maxima of ``M`` peaks, each by the fit and the rules of the module docstring.
+
+    Args:
+        canvas_values: ``(K, R, C)`` aggregated heatmaps.
+        channel: ``(M,)`` channel of each peak.
+        cell: ``(M, 2)`` integer canvas cell ``(row, col)`` of each peak, a maximum of its 3x3
+            neighbourhood (the logarithm is floored relative to the value at ``cell``).
+
+    Returns:
+        ``rc`` ``(M, 2)`` fractional canvas cells ``(row, col)`` and ``refined`` ``(M,)``, True where
+        both axes got the fit. :func:`find_peaks` is this fit at each channel's argmax cell.
+    """
+    v = np.asarray(canvas_values)
+    _, rows, cols = v.shape
+    ch = np.asarray(channel, dtype=np.int64).reshape(-1)
+    r, c = np.asarray(cell, dtype=np.int64).reshape(-1, 2).T
     peak = v[ch, r, c].astype(np.float64)
     rr = np.clip(r[:, None] + np.arange(-1, 2)[None, :], 0, rows - 1)
     cc = np.clip(c[:, None] + np.arange(-1, 2)[None, :], 0, cols - 1)
-    nb = v[ch[:, None, None], rr[:, :, None], cc[:, None, :]].astype(np.float64)  # (K, 3, 3)
+    nb = v[ch[:, None, None], rr[:, :, None], cc[:, None, :]].astype(np.float64)  # (M, 3, 3)
     positive = peak > 0
     floor = np.where(positive, peak * LOG_FLOOR, 1.0)[:, None, None]
     L = np.log(np.maximum(nb, floor))
@@ -217,8 +333,8 @@ def find_peaks(canvas_values: NDArray[np.floating], canvas: Canvas) -> Peaks:
     inner_c = (c > 0) & (c < cols - 1) & positive
 
     # 2D least-squares quadratic on the 3x3 log neighbourhood (x = col, y = row offsets in -1..1).
-    col_s = L.sum(axis=1)  # (K, 3) sums over rows, per column offset
-    row_s = L.sum(axis=2)  # (K, 3) sums over columns, per row offset
+    col_s = L.sum(axis=1)  # (M, 3) sums over rows, per column offset
+    row_s = L.sum(axis=2)  # (M, 3) sums over columns, per row offset
     gx = (col_s[:, 2] - col_s[:, 0]) / 6.0
     gy = (row_s[:, 2] - row_s[:, 0]) / 6.0
     hxx = (col_s[:, 0] - 2.0 * col_s[:, 1] + col_s[:, 2]) / 3.0
@@ -239,8 +355,7 @@ def find_peaks(canvas_values: NDArray[np.floating], canvas: Canvas) -> Peaks:
     dx = np.clip(dx, -0.5, 0.5)
     dy = np.clip(dy, -0.5, 0.5)
     rc = np.stack([r + dy, c + dx], axis=1).astype(np.float64)
-    cell = np.stack([r, c], axis=1).astype(np.int64)
-    return Peaks(xy=canvas.cell_to_image(rc), rc=rc, cell=cell, value=peak, refined=full | (okx & oky))
+    return rc, full | (okx & oky)
 
 
 def gaussian_window_mass(sigma_cells: float, radius_cells: int, extent_cells: int) -> float:

@@ -30,7 +30,8 @@ corner's global maximum with the sub-cell fit of :func:`service.heatmaps.find_pe
 **Score** (``PoseResult.score`` in ``[0, 1]``): holistic-heatmap as :class:`PoseEstimator`'s, the mean over
 corners of ``min(1, m_k / m_ideal)`` (map mass in the ``(2r+1)^2`` window around the peak against a
 training target's, ``r = ceil(2 sigma_px / heatmap_scale_px)`` cells); holistic-corners has no confidence
-output, its score is the fraction of the 8 corners that PnP keeps as inliers.
+output, its score is the fraction of the 8 corners that PnP keeps as inliers. Both are multiplied by the
+pose's rigid consistency with its corners, as for :class:`PoseEstimator` (:func:`service.estimator.pose_from_corners`).
 
 **Timings** (ms): ``detect_ms`` the detector call; ``infer_ms`` cutting, normalising and ``predict``;
 ``accumulate_ms`` decoding the corners; ``pnp_ms`` PnP. A region whose PnP fails yields no pose.

@@ -10,12 +10,17 @@ Every OpenCV success flag is checked and failures raise a subclass of :class:`Pn
   (``z <= PnPConfig.min_depth_mm``);
 * :class:`NonFiniteInputError`: non-finite 2D or 3D points.
 
-No lens distortion (the project's camera model is a pinhole ``K``).
+No lens distortion (the project's camera model is a pinhole ``K``). The input checks
+(:func:`checked_correspondences`) and the checks and refinement of a RANSAC output
+(:func:`refined_ransac_pose`) are shared with solvers of other correspondence sets
+(:mod:`service.hypotheses`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -88,6 +93,43 @@ def solve_pnp(
     ``seed`` seeds OpenCV's RNG, which drives RANSAC's sampling, so a call is reproducible.
     Raises a :class:`PnPError` subclass on failure (see the module docstring); ``ValueError`` on bad shapes.
     """
+    obj, img, Km = checked_correspondences(pts_3d, pts_2d, K, config)
+    return ransac_pose(obj, img, Km, config, cv2.SOLVEPNP_ITERATIVE, seed)
+
+
+def ransac_pose(
+    obj: NDArray[np.float64],
+    img: NDArray[np.float64],
+    K: NDArray[np.float64],
+    config: PnPConfig,
+    flags: int,
+    seed: int,
+    point_ids: NDArray[np.int64] | None = None,
+) -> PnPResult:
+    """``cv2.solvePnPRansac`` (minimal solver ``flags``, OpenCV's RNG seeded with ``seed``) on checked
+    correspondences (:func:`checked_correspondences`), then :func:`refined_ransac_pose`."""
+    cv2.setRNGSeed(seed)
+    ransac = cv2.solvePnPRansac(
+        obj,
+        img,
+        K,
+        None,
+        iterationsCount=config.iterations,
+        reprojectionError=config.reprojection_error_px,
+        confidence=config.confidence,
+        flags=flags,
+    )
+    return refined_ransac_pose(obj, img, K, ransac, config, point_ids)
+
+
+def checked_correspondences(
+    pts_3d: ArrayLike, pts_2d: ArrayLike, K: ArrayLike, config: PnPConfig
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`solve_pnp`'s input checks: contiguous float64 ``(N, 3)``, ``(N, 2)`` points and ``K`` ``(3, 3)``.
+
+    ``ValueError`` on mismatched counts; :class:`TooFewInliersError` for fewer than
+    ``max(config.min_inliers, 4)`` correspondences; :class:`NonFiniteInputError` on NaN or infinity.
+    """
     obj = np.ascontiguousarray(np.asarray(pts_3d, dtype=np.float64).reshape(-1, 3))
     img = np.ascontiguousarray(np.asarray(pts_2d, dtype=np.float64).reshape(-1, 2))
     Km = np.asarray(K, dtype=np.float64).reshape(3, 3)
@@ -97,23 +139,36 @@ def solve_pnp(
         raise TooFewInliersError(f"{len(obj)} correspondences, at least {max(config.min_inliers, 4)} needed")
     if not (np.isfinite(obj).all() and np.isfinite(img).all() and np.isfinite(Km).all()):
         raise NonFiniteInputError("non-finite points or intrinsics")
-    cv2.setRNGSeed(seed)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        obj,
-        img,
-        Km,
-        None,
-        iterationsCount=config.iterations,
-        reprojectionError=config.reprojection_error_px,
-        confidence=config.confidence,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-    )
+    return obj, img, Km
+
+
+def refined_ransac_pose(
+    obj: NDArray[np.float64],
+    img: NDArray[np.float64],
+    K: NDArray[np.float64],
+    ransac: Sequence[Any],
+    config: PnPConfig,
+    point_ids: NDArray[np.int64] | None = None,
+) -> PnPResult:
+    """:func:`solve_pnp`'s checks and refinement of a ``cv2.solvePnPRansac`` output ``(ok, rvec, tvec, inliers)``.
+
+    Checks OpenCV's success flag and outputs (:class:`NoSolutionError`), the consensus size
+    (:class:`TooFewInliersError`: fewer than ``config.min_inliers`` inliers, or, with ``point_ids`` ``(N,)``,
+    inliers covering fewer distinct model points, for correspondence sets with several image points per
+    model point), refines with ``cv2.solvePnPRefineLM`` on the inliers and validates the pose
+    (:class:`InvalidPoseError`: non-finite, or a point of ``obj`` at depth ``<= config.min_depth_mm``).
+    """
+    ok, rvec, tvec, inl = ransac
     if not ok or inl is None or rvec is None or tvec is None:
         raise NoSolutionError("solvePnPRansac found no pose")
     idx = np.asarray(inl, dtype=np.int64).reshape(-1)
     if len(idx) < config.min_inliers:
         raise TooFewInliersError(f"{len(idx)} inliers of {len(obj)}, at least {config.min_inliers} needed")
-    rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], Km, None, rvec, tvec)
+    if point_ids is not None and len(covered := np.unique(point_ids[idx])) < config.min_inliers:
+        raise TooFewInliersError(
+            f"the {len(idx)} inliers cover {len(covered)} distinct model points, at least {config.min_inliers} needed"
+        )
+    rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], K, None, rvec, tvec)
     rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
     if not (np.isfinite(rvec).all() and np.isfinite(t).all()):
@@ -122,7 +177,7 @@ def solve_pnp(
     depth = transform(obj, R, t)[:, 2]
     if np.any(depth <= config.min_depth_mm):
         raise InvalidPoseError(f"pose puts points at depth {depth.min():.1f} mm (<= {config.min_depth_mm} mm)")
-    err = np.linalg.norm(project(obj[idx], Km, R, t) - img[idx], axis=1)
+    err = np.linalg.norm(project(obj[idx], K, R, t) - img[idx], axis=1)
     mask = np.zeros(len(obj), dtype=bool)
     mask[idx] = True
     return PnPResult(R_m2c=R, t_m2c=t, inliers=mask, reprojection_error_px=float(err.mean()))

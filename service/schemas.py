@@ -88,7 +88,10 @@ class PoseInstance(BaseModel):
     """One object instance found in the image, with its 6-DoF pose."""
 
     object: str = Field(description="model name")
-    score: float = Field(description="pose confidence in [0, 1]: agreement of the patches' heatmaps")
+    score: float = Field(
+        description="pose confidence in [0, 1]: agreement of the patches' heatmaps times the rigid consistency "
+        "of the pose with its 8 corners"
+    )
     R: Matrix3 = Field(description="rotation model->camera, row-major 3x3")
     t_mm: Vec3 = Field(description="translation model->camera, mm")
     quaternion_wxyz: Vec4 = Field(description="R as a unit quaternion, scalar first, w >= 0")

@@ -19,7 +19,9 @@ Outputs in ``OUT_DIR``:
   the wall time in seconds of the estimator call for that object in that image (``-1`` when unknown).
 * ``metrics.json``: per object and overall (pooled over instances), the summary of :func:`summarise` and
   the same broken down by occlusion (``1 - visib_fract``) bins :data:`OCCLUSION_BINS`. Rates are fractions
-  in [0, 1]; mean / median errors are over the instances that received a pose.
+  in [0, 1]; mean / median errors are over the instances that received a pose. Under ``calibration`` (per
+  object and overall; ``None`` without any pose) how well the pose score predicts correctness
+  (:func:`calibration`).
 * ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm), per
   object and overall, and under ``by_occlusion`` the same per occlusion bin (``None`` for an empty bin);
   ``--plots`` draws them (:mod:`training.plots`).
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import sys
 import time
@@ -43,7 +46,7 @@ import trimesh
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from service.estimator import Estimator, EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
+from service.estimator import POSE_RULES, Estimator, EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
 from service.geometry import rotation_angle_deg
 from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
@@ -59,6 +62,8 @@ METRICS_FILE = "metrics.json"
 CURVES_FILE = "curves.json"
 PLOT_FILES = ("curves_2d.png", "curves_add.png")
 """What ``--plots`` writes next to ``curves.json``: 2D and AD{D|I} accuracy curves per occlusion bin."""
+CALIBRATION_PLOT_FILE = "calibration.png"
+"""What ``--plots`` also writes when ``metrics.json`` has calibration: accuracy and coverage vs the pose score."""
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 SAMPLINGS = ("uniform", "mask")
 """Patch sampling of :class:`EvalConfig`: the service's uniform sampling in the region, or the mask oracle."""
@@ -478,6 +483,104 @@ def curves_by_occlusion(
     return {b.name: curves([r for r in results if b.contains(r.visib_fract)]) for b in bins}
 
 
+CALIBRATION_THRESHOLDS: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+"""Score thresholds ``s`` of :func:`calibration`: coverage and accuracy of the poses with ``score >= s``."""
+SCORE_BIN_EDGES: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+"""Edges of the reliability bins of :func:`calibration`: ``[0, 0.1), ..., [0.9, 1.0]`` (the last one closed)."""
+
+
+def roc_auc(
+    scores: Sequence[float] | NDArray[np.float64], positive: Sequence[bool] | NDArray[np.bool_]
+) -> float | None:
+    """ROC AUC of ``scores`` (N,) for the labels ``positive`` (N,): the probability that a random positive scores
+    above a random negative, ties counting half (Mann-Whitney ``U / (n_pos n_neg)`` with mid-ranks).
+
+    1.0: every positive above every negative; 0.0: the reverse; 0.5: constant scores. ``None`` when either
+    class is empty.
+    """
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    pos = np.asarray(positive, dtype=bool).reshape(-1)
+    if s.shape != pos.shape:
+        raise ValueError(f"{s.size} scores for {pos.size} labels")
+    if not np.all(np.isfinite(s)):
+        raise ValueError("scores must be finite")
+    n_pos = int(pos.sum())
+    n_neg = pos.size - n_pos
+    if n_pos == 0 or n_neg == 0:
+        return None
+    _, inverse, counts = np.unique(s, return_inverse=True, return_counts=True)
+    mid_ranks = np.cumsum(counts) - (counts - 1) / 2.0  # 1-based mean rank of each distinct score
+    u = float(mid_ranks[inverse.reshape(-1)][pos].sum()) - n_pos * (n_pos + 1) / 2.0
+    return u / (n_pos * n_neg)
+
+
+def _correct(results: Sequence[InstanceResult]) -> dict[str, NDArray[np.bool_]]:
+    """Per instance (N,), whether it counts towards :func:`summarise`'s ``proj_2d_5px`` and ``add_adi_10pct``:
+    :func:`training.metrics.accuracy` of its own error, with summarise's errors and thresholds, is 1."""
+    rules = {
+        "proj_2d_5px": ([r.proj_2d_px for r in results], metrics.PROJ_2D_THRESHOLD_PX),
+        "add_adi_10pct": ([r.add_or_adi_mm / r.diameter_mm for r in results], metrics.ADD_THRESHOLD_DIAMETER),
+    }
+    return {
+        key: np.array([metrics.accuracy([e], threshold) == 1.0 for e in errors], dtype=bool)
+        for key, (errors, threshold) in rules.items()
+    }
+
+
+def _rates(correct: dict[str, NDArray[np.bool_]], members: NDArray[np.bool_]) -> dict[str, float | None]:
+    """The rates of ``correct`` among ``members`` (N,) bool; ``None`` when there are none."""
+    return {key: float(c[members].mean()) if members.any() else None for key, c in correct.items()}
+
+
+def calibration(
+    results: Sequence[InstanceResult],
+    thresholds: Sequence[float] = CALIBRATION_THRESHOLDS,
+    bin_edges: Sequence[float] = SCORE_BIN_EDGES,
+) -> dict[str, Any] | None:
+    """How well the pose score (``PoseResult.score`` in [0, 1]) predicts correctness; ``None`` without any pose.
+
+    Correctness is :func:`summarise`'s: ``proj_2d_5px`` (2D < 5 px) and ``add_adi_10pct`` (AD{D|I} < 10 % of
+    the diameter). Keys:
+
+    * ``n_instances``, ``n_poses``;
+    * ``roc_auc_proj_2d_5px``: :func:`roc_auc` of the scores vs 2D-5px correctness over the posed instances
+      (``None`` when all or none are correct);
+    * ``thresholds``: per score threshold ``s`` (``min_score``), the ``n_poses`` with ``score >= s``, their
+      ``coverage`` (fraction of all ``n_instances``) and the rates among them (``None`` when there are none);
+    * ``bins``: reliability table, per score bin ``[min_score, max_score)`` (the last one closed) its
+      ``n_poses``, ``mean_score`` and rates (``None`` for an empty bin).
+    """
+    scores = np.array([r.pose.score for r in results if r.pose is not None], dtype=np.float64)
+    if scores.size == 0:
+        return None
+    if not np.all((scores >= 0.0) & (scores <= 1.0)):
+        raise ValueError(f"pose scores must lie in [0, 1], got {scores[(scores < 0.0) | ~(scores <= 1.0)][:5]}")
+    edges = np.asarray(bin_edges, dtype=np.float64)
+    if edges.size < 2 or np.any(np.diff(edges) <= 0):
+        raise ValueError(f"bin edges must be increasing, at least two, got {list(bin_edges)}")
+    correct = _correct([r for r in results if r.pose is not None])
+    n = len(results)
+    rows: list[dict[str, Any]] = []
+    for s in thresholds:
+        above = scores >= s
+        rows.append({"min_score": float(s), "n_poses": int(above.sum()), "coverage": int(above.sum()) / n})
+        rows[-1] |= _rates(correct, above)
+    bins: list[dict[str, Any]] = []
+    last = edges.size - 2
+    for k, (lo, hi) in enumerate(itertools.pairwise(edges.tolist())):
+        inside = (scores >= lo) & ((scores < hi) | ((k == last) & (scores <= hi)))
+        mean_score = float(scores[inside].mean()) if inside.any() else None
+        bins.append({"min_score": lo, "max_score": hi, "n_poses": int(inside.sum()), "mean_score": mean_score})
+        bins[-1] |= _rates(correct, inside)
+    return {
+        "n_instances": n,
+        "n_poses": int(scores.size),
+        "roc_auc_proj_2d_5px": roc_auc(scores, correct["proj_2d_5px"]),
+        "thresholds": rows,
+        "bins": bins,
+    }
+
+
 def write_results_csv(rows: Sequence[ResultRow], path: Path) -> None:
     """Write ``rows`` in the BOP results format (see the module docstring)."""
     with Path(path).open("w", newline="") as f:
@@ -580,6 +683,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "metric_3d": "ADI" if m.symmetric else "ADD",
             "summary": summarise(mine),
             "by_occlusion": breakdown(mine),
+            "calibration": calibration(mine),
         }
         per_object_curves[m.meta.name] = curves(mine)
         per_object_occlusion_curves[m.meta.name] = curves_by_occlusion(mine)
@@ -601,10 +705,18 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "auc_adds_10cm": "area under the ADD-S accuracy curve for thresholds 0-100 mm, normalised: perfect = 1.0",
             "errors": "mean / median over the instances that received a pose",
             "timing_ms": "per instance, of the estimator call that produced its pose",
+            "calibration": (
+                "pose score vs correctness: per min_score s, coverage (poses with score >= s over all instances) "
+                "and the rates among them; reliability bins of the score; ROC AUC of score vs 2D-5px correctness"
+            ),
         },
         "occlusion_bins": [asdict(b) for b in OCCLUSION_BINS],
         "objects": per_object,
-        "overall": {"summary": summarise(results), "by_occlusion": breakdown(results)},
+        "overall": {
+            "summary": summarise(results),
+            "by_occlusion": breakdown(results),
+            "calibration": calibration(results),
+        },
     }
     return Evaluation(
         results=results,
@@ -711,10 +823,17 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help=f"heatmap aggregation rule (default: {EstimatorConfig.aggregation})",
     )
     p.add_argument(
+        "--pose-rule",
+        default=EstimatorConfig.pose_rule,
+        choices=POSE_RULES,
+        help=f"pose from each corner's global maximum, or from its local maxima (default: {EstimatorConfig.pose_rule})",
+    )
+    p.add_argument(
         "--sampling",
         default="uniform",
-        choices=SAMPLINGS,
-        help="patch centres: uniform in the region, or the oracle on the visible mask (needs --gt-region)",
+        choices=(*SAMPLINGS, "guided"),
+        help="patch centres: uniform in the region, guided by a first pass (the estimator's sampling rule), "
+        "or the oracle on the visible mask (needs --gt-region)",
     )
     p.add_argument(
         "--detector-models", type=Path, default=None, metavar="DIR",
@@ -736,9 +855,13 @@ def main(argv: list[str]) -> int:
         limit=args.limit,
         gt_region=args.gt_region,
         max_model_points=args.max_model_points,
-        estimator=EstimatorConfig(aggregation=args.aggregation),
+        estimator=EstimatorConfig(
+            aggregation=args.aggregation,
+            pose_rule=args.pose_rule,
+            sampling="guided" if args.sampling == "guided" else "uniform",
+        ),
         progress=not args.no_progress,
-        sampling=args.sampling,
+        sampling="uniform" if args.sampling == "guided" else args.sampling,
     )
     try:
         report = evaluate_split(args.dataset, args.models, args.out, config, args.detector_models)

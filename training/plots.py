@@ -8,7 +8,10 @@ the drawing functions put series into panels of a PNG (matplotlib's Agg canvas, 
 * :func:`plot_bins`: one line per occlusion bin (and one for all instances) of one evaluation;
   ``patchpose eval --plots`` writes ``curves_2d.png`` and ``curves_add.png`` with it (:func:`write_eval_plots`);
 * :func:`plot_comparison`: several evaluations (methods) overlaid, one panel per occlusion bin and a row per
-  metric; ``patchpose plot-curves --eval DIR [DIR ...] --labels A B --out PNG``.
+  metric; ``patchpose plot-curves --eval DIR [DIR ...] --labels A B --out PNG``;
+* :func:`plot_calibration`: from ``metrics.json``'s ``calibration``, per object the accuracy of the poses with
+  score >= s and their coverage vs s (top row), and the reliability bins of the score (bottom row);
+  ``patchpose eval --plots`` writes it as ``calibration.png`` when the metrics have calibration.
 
 Each panel is :data:`PANEL_IN` inches at :data:`DPI`, so a figure of ``rows x cols`` panels is
 ``cols * PANEL_IN[0] * DPI`` by ``rows * PANEL_IN[1] * DPI`` pixels.
@@ -31,13 +34,15 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from training.evaluate import CURVES_FILE, PLOT_FILES
+from training.evaluate import CALIBRATION_PLOT_FILE, CURVES_FILE, METRICS_FILE, PLOT_FILES
 
 PANEL_IN = (4.8, 3.6)
 """Size (width, height) of one panel in inches."""
 DPI = 100
 ALL = "all"
 """Name of the subset of all instances, next to the occlusion bins."""
+CALIBRATION_RATES = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
+"""The rates of a calibration entry (``training.evaluate.calibration``) and their legend labels."""
 
 
 class PlotError(ValueError):
@@ -219,13 +224,103 @@ def plot_comparison(
     return save(fig, out_png)
 
 
+def read_metrics(eval_dir: Path) -> dict[str, Any] | None:
+    """The ``metrics.json`` of an evaluation output directory; ``None`` when it has none."""
+    path = Path(eval_dir) / METRICS_FILE
+    if not path.is_file():
+        return None
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def calibration_of(metrics: Mapping[str, Any], obj: str | None = None) -> Mapping[str, Any] | None:
+    """The ``calibration`` entry of one object of a ``metrics.json`` (``None``: pooled over objects); ``None``
+    when the object had no pose or the metrics predate calibration."""
+    if obj is None:
+        part = metrics["overall"]
+    elif obj in metrics["objects"]:
+        part = metrics["objects"][obj]
+    else:
+        raise PlotError(f"no object {obj!r} in {METRICS_FILE} (found {sorted(metrics['objects'])})")
+    cal: Mapping[str, Any] | None = part.get("calibration")
+    return cal
+
+
+def _rate(rows: Sequence[Mapping[str, Any]], key: str) -> NDArray[np.float64]:
+    """A rate (R,) of calibration rows, NaN (not drawn) where it is ``None``."""
+    return np.array([np.nan if r[key] is None else r[key] for r in rows], dtype=np.float64)
+
+
+def draw_calibration(ax: Axes, cal: Mapping[str, Any], title: str) -> None:
+    """Accuracy (per rate) of the poses with score >= s and their coverage of all instances, vs s, on ``ax``."""
+    rows = cal["thresholds"]
+    s = np.array([r["min_score"] for r in rows], dtype=np.float64)
+    tab = colormaps["tab10"]
+    for i, (key, label) in enumerate(CALIBRATION_RATES.items()):
+        ax.plot(s, _rate(rows, key), marker="o", color=tab(i), label=f"accuracy, {label}")
+    ax.plot(s, _rate(rows, "coverage"), marker="s", linestyle="--", color="black", label="coverage")
+    auc = cal["roc_auc_proj_2d_5px"]
+    ax.set_xlim(0.0, 1.0)
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xlabel("pose score threshold s")
+    ax.set_ylabel("fraction (poses with score >= s)")
+    ax.set_title(f"{title}: ROC AUC 2D {'n/a' if auc is None else f'{auc:.2f}'} (n={cal['n_instances']})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small", loc="lower left")
+
+
+def draw_reliability(ax: Axes, cal: Mapping[str, Any], title: str) -> None:
+    """The reliability bins: per score bin, a bar per rate (its accuracy) labelled with the bin's pose count."""
+    bins = cal["bins"]
+    lo = np.array([b["min_score"] for b in bins], dtype=np.float64)
+    hi = np.array([b["max_score"] for b in bins], dtype=np.float64)
+    width = (hi - lo) / (len(CALIBRATION_RATES) + 1)
+    tab = colormaps["tab10"]
+    for i, (key, label) in enumerate(CALIBRATION_RATES.items()):
+        ax.bar(lo + (i + 0.5) * width, _rate(bins, key), width=width, align="edge", color=tab(i), label=label)
+    for b, x in zip(bins, (lo + hi) / 2, strict=True):
+        ax.text(x, 1.01, str(b["n_poses"]), ha="center", va="bottom", fontsize="x-small")
+    ax.plot([0.0, 1.0], [0.0, 1.0], linestyle=":", color="grey", label="accuracy = score")
+    ax.set_xlim(float(lo[0]), float(hi[-1]))
+    ax.set_ylim(0.0, 1.3)  # room above 1 for the counts and the legend
+    ax.set_yticks(np.linspace(0.0, 1.0, 6))
+    ax.set_xlabel("pose score bin (poses per bin above the bars)")
+    ax.set_ylabel("accuracy in the bin")
+    ax.set_title(f"{title}: reliability")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize="small", loc="upper center", ncols=len(CALIBRATION_RATES) + 1)
+
+
+def plot_calibration(metrics: Mapping[str, Any], out_png: Path, objects: Sequence[str | None] = (None,)) -> Path:
+    """A column per entry of ``objects`` (``None``: all objects pooled) with calibration: :func:`draw_calibration`
+    above :func:`draw_reliability`; a PNG."""
+    cals = [(obj, calibration_of(metrics, obj)) for obj in objects]
+    present = [(obj, cal) for obj, cal in cals if cal is not None]
+    if len(present) < len(cals):
+        missing = [obj or "all objects" for obj, cal in cals if cal is None]
+        raise PlotError(f"no calibration for {missing} in {METRICS_FILE} (no pose, or re-run patchpose eval)")
+    fig, axes = figure(2, len(objects))
+    for col, (obj, cal) in enumerate(present):
+        title = obj if obj is not None else "all objects"
+        draw_calibration(axes[0, col], cal, title)
+        draw_reliability(axes[1, col], cal, title)
+    return save(fig, out_png)
+
+
 def write_eval_plots(eval_dir: Path) -> list[Path]:
     """``curves_2d.png`` and ``curves_add.png`` in ``eval_dir`` from its ``curves.json``: a panel for all objects
-    pooled, and one per object when there are several."""
+    pooled, and one per object when there are several; then ``calibration.png`` (:func:`plot_calibration`) for
+    those of them with calibration in its ``metrics.json``, when there are any."""
     curves = read_curves(eval_dir)
     names = sorted(curves["objects"])
     objects: list[str | None] = [None, *names] if len(names) > 1 else [names[0]] if names else [None]
-    return [plot_bins(curves, metric, Path(eval_dir) / m.file, objects) for metric, m in METRICS.items()]
+    written = [plot_bins(curves, metric, Path(eval_dir) / m.file, objects) for metric, m in METRICS.items()]
+    metrics = read_metrics(eval_dir)
+    if metrics is not None:
+        calibrated = [obj for obj in objects if calibration_of(metrics, obj) is not None]
+        if calibrated:
+            written.append(plot_calibration(metrics, Path(eval_dir) / CALIBRATION_PLOT_FILE, calibrated))
+    return written
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -256,19 +351,25 @@ def main(argv: Sequence[str]) -> int:
 
 
 __all__ = [
+    "CALIBRATION_RATES",
     "METRICS",
     "CurveMetric",
     "PlotError",
     "Series",
     "bin_series",
+    "calibration_of",
+    "draw_calibration",
     "draw_panel",
+    "draw_reliability",
     "figure",
     "main",
     "method_series",
     "nonempty_subsets",
     "plot_bins",
+    "plot_calibration",
     "plot_comparison",
     "read_curves",
+    "read_metrics",
     "save",
     "subset_colours",
     "subsets",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -19,9 +21,10 @@ from service.geometry import bbox_corners, diameter, project, quat_wxyz_to_R, ro
 from service.grid import HeatmapGrid
 from service.heatmaps import UnknownAggregationError
 from service.metadata import ModelMetadata
+from service.model import OnnxModel
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig
-from tests.onnx_fixture import fixture_metadata
+from tests.onnx_fixture import build_fixture_model, fixture_metadata
 
 W, H = 640, 480
 MEAN = (0.485, 0.456, 0.406)
@@ -287,3 +290,157 @@ def test_invalid_given_centres_are_rejected() -> None:
         est.estimate(image, region=region, centres=np.array([[640, 200]]))
     with pytest.raises(ValueError, match="shape"):
         est.estimate(image, region=region, centres=np.zeros((0, 2), np.int64))
+
+
+class OccludedOracle(Oracle):
+    """The oracle where a fraction of the patches (by a hash of the centre, like ``uniform_fraction``) sit on an
+    object-like occluder: for the corners in ``decoyed`` they put an overconfident target (``gain`` x) at a
+    wrong place ``shift_px`` away, each corner in another direction, so the wrong modes are inconsistent."""
+
+    def __init__(
+        self, meta: ModelMetadata, R: NDArray, t: NDArray, decoyed: list[int], fraction: float, gain: float
+    ) -> None:
+        super().__init__(meta, R, t, uniform_fraction=0.0)
+        angles = 2 * np.pi * np.arange(len(decoyed)) / len(decoyed) + 0.4
+        self.decoys = self.corners_xy.copy()
+        self.decoys[decoyed] += 40.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self.decoyed, self.fraction, self.gain = decoyed, fraction, gain
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        out = super().__call__(patches)
+        centres = patch_centres(patches, self.meta)
+        occluder = ((centres[:, 0] * 83492791) ^ (centres[:, 1] * 2654435761)) % 1000 < 1000 * self.fraction
+        wrong = self.gain * target_heatmaps(centres[occluder], self.decoys, self.meta)
+        out[np.ix_(occluder, np.asarray(self.decoyed))] = wrong[:, self.decoyed]
+        return out
+
+
+def test_pose_rule_global_is_the_default_and_multi_with_one_hypothesis_is_the_same(
+    pose: tuple[NDArray, NDArray],
+) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t, uniform_fraction=0.5)
+    region = centred_region(meta, R, t)
+    assert EstimatorConfig().pose_rule == "global"
+    runs = [
+        PoseEstimator(meta, oracle, cfg).estimate(coordinate_image(), region=region, seed=4)[0]
+        for cfg in (
+            EstimatorConfig(),
+            EstimatorConfig(pose_rule="global"),
+            EstimatorConfig(pose_rule="multi", max_hypotheses=1),
+        )
+    ]
+    (ref,) = runs[0]
+    assert_pose_close(ref, R, t)
+    for (res,) in runs[1:]:
+        np.testing.assert_array_equal(res.R_m2c, ref.R_m2c)
+        np.testing.assert_array_equal(res.t_m2c, ref.t_m2c)
+        np.testing.assert_array_equal(res.corners_2d, ref.corners_2d)
+        assert (res.score, res.inliers, res.region) == (ref.score, ref.inliers, ref.region)
+
+
+def test_multi_rule_recovers_the_pose_the_global_maxima_miss(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = OccludedOracle(meta, R, t, decoyed=[0, 3, 5, 6], fraction=0.3, gain=4.5)
+    region = centred_region(meta, R, t)
+    glob, _ = PoseEstimator(meta, oracle).estimate(coordinate_image(), region=region, seed=1)
+    multi_est = PoseEstimator(meta, oracle, EstimatorConfig(pose_rule="multi"))
+    (multi,), timings = multi_est.estimate(coordinate_image(), region=region, seed=1)
+    # the 8 global maxima: the 4 decoys won, so RANSAC's best consensus is a wrong pose
+    (wrong,) = glob
+    assert np.linalg.norm(wrong.corners_2d[[0, 3, 5, 6]] - oracle.decoys[[0, 3, 5, 6]], axis=1).max() < 2.0
+    assert rotation_angle_deg(wrong.R_m2c, R) > 5.0
+    assert_pose_close(multi, R, t)
+    assert rotation_angle_deg(multi.R_m2c, R) < 1.0
+    np.testing.assert_allclose(multi.corners_2d, oracle.corners_xy, atol=1.0)  # the true, lower, modes
+    assert multi.inliers == 8
+    assert timings.pnp_ms > 0.0
+    # the same heatmap agreement (the global peaks' PeakScore), but the right pose explains its corners rigidly
+    assert multi.score > 2 * wrong.score
+
+
+def test_multi_rule_runs_end_to_end_with_the_onnx_fixture(tmp_path: Path) -> None:
+    model = OnnxModel.load(build_fixture_model(tmp_path))
+    img = np.zeros((240, 320, 3), dtype=np.uint8)
+    img[90:150, 130:190] = 255
+    glob, _ = PoseEstimator(model.meta, model.predict).estimate(img, seed=0)
+    multi, timings = PoseEstimator(model.meta, model.predict, EstimatorConfig(pose_rule="multi")).estimate(img, seed=0)
+    assert len(multi) == len(glob) == 1
+    res = multi[0]
+    assert res.region == glob[0].region
+    assert res.score == glob[0].score
+    assert res.corners_2d.shape == (8, 2)
+    assert np.isfinite(res.corners_2d).all()
+    assert 5 <= res.inliers <= 8
+    assert np.isfinite(res.R_m2c).all()
+    assert res.t_m2c[2] > 0
+    assert timings.pnp_ms > 0.0
+
+
+def test_invalid_pose_rule_and_hypothesis_settings_are_rejected() -> None:
+    meta = linemod_meta()
+    with pytest.raises(ValueError, match="pose rule"):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(pose_rule="best"))
+    for cfg, what in [
+        (EstimatorConfig(pose_rule="multi", max_hypotheses=0), "max_per_corner"),
+        (EstimatorConfig(hypothesis_min_ratio=1.5), "min_ratio"),
+        (EstimatorConfig(pose_rule="multi", hypothesis_nms_cells=0), "nms_radius_cells"),
+    ]:
+        with pytest.raises(ValueError, match=what):
+            PoseEstimator(meta, uniform_predict, cfg)
+
+
+def test_guided_sampling_spends_the_second_half_on_the_object(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t)
+    seen: list[NDArray[np.int64]] = []
+
+    def recording(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        seen.append(patch_centres(patches, meta))
+        return oracle(patches)
+
+    cx, cy = project(np.zeros((1, 3)), meta.camera.K(), R, t)[0]
+    side = 256  # about three times the object: uniform sampling mostly misses it
+    region = Region(x=round(cx - side / 2), y=round(cy - side / 2), w=side, h=side)
+    est = PoseEstimator(meta, recording, EstimatorConfig(sampling="guided", num_patches=64))
+    (res,), _ = est.estimate(coordinate_image(), region=region, seed=5)
+    first, second = seen
+    assert (len(first), len(second)) == (32, 32)  # the budget split in two predict calls
+    on_first, on_second = oracle.on_object(first).mean(), oracle.on_object(second).mean()
+    assert on_first < 0.35  # the object covers a small part of the region
+    assert on_second > 0.5  # the second pass went where the first found evidence
+    kept = first[oracle.on_object(first)]
+    assert len(kept) > 0
+    cheb = np.abs(second[:, None, :] - kept[None, :, :]).max(axis=2).min(axis=1)
+    assert (cheb <= meta.patch_size // 2).all()
+    assert_pose_close(res, R, t)
+
+
+def test_guided_sampling_without_evidence_samples_uniformly_and_is_reproducible() -> None:
+    meta = linemod_meta()
+    calls: list[int] = []
+
+    def counting(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        calls.append(len(patches))
+        return uniform_predict(patches)
+
+    est = PoseEstimator(meta, counting, EstimatorConfig(sampling="guided", num_patches=15))
+    region = Region(x=100, y=100, w=160, h=160)
+    first = est.estimate(coordinate_image(), region=region, seed=2)
+    assert calls == [8, 7]  # ceil(15 / 2) uniform, then the rest (uniform too: nothing to be guided by)
+    again = est.estimate(coordinate_image(), region=region, seed=2)
+    assert [(r.R_m2c.tolist(), r.t_m2c.tolist()) for r in first[0]] == [
+        (r.R_m2c.tolist(), r.t_m2c.tolist()) for r in again[0]
+    ]
+
+
+def test_invalid_sampling_settings_are_rejected() -> None:
+    meta = linemod_meta()
+    with pytest.raises(ValueError, match="sampling rule"):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(sampling="mask"))
+    for frac in (0.0, 1.5):
+        with pytest.raises(ValueError, match="guided_keep_fraction"):
+            PoseEstimator(meta, uniform_predict, EstimatorConfig(sampling="guided", guided_keep_fraction=frac))

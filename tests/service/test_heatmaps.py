@@ -10,15 +10,20 @@ from service.grid import Canvas, HeatmapGrid
 from service.heatmaps import (
     AGGREGATION_RULES,
     GEOMETRIC_FLOOR,
+    TRIM_FRACTION,
     UnknownAggregationError,
     accumulate_sum,
     aggregate,
     aggregate_geometric,
     aggregate_mean,
+    aggregate_median,
+    aggregate_trimmed,
     find_peaks,
     gaussian_window_mass,
     get_aggregation,
     peak_mass,
+    trim_count,
+    uniform_filled_stack,
 )
 from service.sampling import random_centres
 
@@ -80,21 +85,118 @@ def test_accumulate_rejects_heatmaps_off_the_canvas() -> None:
 def test_registry() -> None:
     assert get_aggregation("mean") is aggregate_mean
     assert get_aggregation("geometric") is aggregate_geometric
-    assert "mean" in AGGREGATION_RULES
-    with pytest.raises(UnknownAggregationError, match="median"):
-        get_aggregation("median")
+    assert get_aggregation("median") is aggregate_median
+    assert get_aggregation("trimmed") is aggregate_trimmed
+    assert sorted(AGGREGATION_RULES) == ["geometric", "mean", "median", "trimmed"]
+    with pytest.raises(UnknownAggregationError, match="trimmed"):
+        get_aggregation("mode")
     with pytest.raises(TypeError):
         AGGREGATION_RULES["x"] = aggregate_mean  # type: ignore[index]
 
 
+def naive_filled(hm: NDArray, placement: NDArray, shape: tuple[int, int]) -> NDArray:
+    """Per-patch reference of the uniform-filled stack ``(N, K, R, C)`` in float64."""
+    out = np.full((len(hm), hm.shape[1], *shape), 1.0 / (hm.shape[2] * hm.shape[3]))
+    for n, (r, c) in enumerate(placement):
+        out[n, :, r : r + hm.shape[2], c : c + hm.shape[3]] = hm[n]
+    return out
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 10, 64])
+def test_robust_rules_match_a_per_cell_sorted_reference(n: int) -> None:
+    rng = np.random.default_rng(n)
+    hm = rng.random((n, 8, 6, 5), dtype=np.float32) * 0.1
+    pl = rng.integers(0, 10, size=(n, 2))
+    filled = naive_filled(hm, pl, (16, 15))
+    np.testing.assert_array_equal(uniform_filled_stack(hm, pl, (16, 15)), filled.astype(np.float32))
+    ordered = np.sort(filled, axis=0)
+    t = int(np.floor(n * TRIM_FRACTION))
+    got_median = aggregate_median(hm, pl, (16, 15))
+    got_trimmed = aggregate("trimmed", hm, pl, (16, 15))
+    assert got_median.dtype == got_trimmed.dtype == np.float32
+    assert got_median.shape == got_trimmed.shape == (8, 16, 15)
+    np.testing.assert_allclose(got_median, np.median(filled, axis=0), rtol=1e-6)
+    np.testing.assert_allclose(got_trimmed, ordered[t : n - t].mean(axis=0), rtol=1e-5)
+
+
+def test_a_confident_minority_wins_the_mean_but_not_the_robust_rules() -> None:
+    u = 1.0 / 16
+    hm = np.full((5, 1, 4, 4), u / 2, np.float32)
+    hm[:4, 0, 1, 1] = 0.5  # four patches agree on cell A = (1, 1)
+    hm[4, 0, 2, 3] = 10.0  # one outlier, far more confident, on cell B = (2, 3)
+    pl = np.zeros((5, 2), np.int64)
+    cell = {rule: np.unravel_index(aggregate(rule, hm, pl, (4, 4))[0].argmax(), (4, 4)) for rule in AGGREGATION_RULES}
+    assert cell["mean"] == (2, 3)
+    assert cell["median"] == cell["trimmed"] == (1, 1)
+    assert aggregate_median(hm, pl, (4, 4))[0, 2, 3] == pytest.approx(u / 2)  # the outlier is simply outvoted
+    assert aggregate_trimmed(hm, pl, (4, 4))[0, 1, 1] == pytest.approx(0.5)  # t = 1 drops one 0.5 and the u/2
+
+
+def test_peaks_survive_a_confident_occluder_with_robust_rules_only() -> None:
+    rng = np.random.default_rng(6)
+    corners = rng.uniform(260, 340, size=(8, 2))
+    decoys = corners + rng.choice([-1, 1], size=(8, 2)) * rng.uniform(24, 40, size=(8, 2))
+    centres = random_centres((220, 220, 160, 160), (640, 480), 96, GRID, rng)
+    hm = gaussian_maps(centres, corners, GRID)
+    hm[:15] = 20 * gaussian_maps(centres[:15], decoys, GRID)  # patches on an object-like occluder, overconfident
+    canvas = Canvas.covering(centres, GRID)
+    pl = canvas.placement(centres, GRID)
+    assert trim_count(len(hm)) >= 15
+    for rule, expected in [("mean", decoys), ("median", corners), ("trimmed", corners)]:
+        peaks = find_peaks(aggregate(rule, hm, pl, canvas.shape), canvas)
+        assert (np.linalg.norm(peaks.xy - expected, axis=1) / GRID.scale_px).max() < 0.1, rule
+
+
+def test_cells_no_patch_covers_are_uniform_and_one_patch_is_returned_as_is() -> None:
+    rng = np.random.default_rng(3)
+    hm = rng.random((1, 8, 4, 5), dtype=np.float32)
+    u = np.float32(1.0 / 20)
+    for rule in (aggregate_median, aggregate_trimmed):
+        got = rule(hm, np.array([[2, 3]]), (9, 10))
+        np.testing.assert_array_equal(got[:, 2:6, 3:8], hm[0])
+        outside = np.ones((9, 10), bool)
+        outside[2:6, 3:8] = False
+        np.testing.assert_array_equal(got[:, outside], u)
+    # two patches: where only one of them reaches, the other one's "no information" is u
+    two = np.concatenate([hm, hm])
+    got = aggregate_median(two, np.array([[0, 0], [5, 5]]), (9, 10))
+    np.testing.assert_allclose(got[:, :4, :5], (hm[0] + u) / 2, rtol=1e-6)
+    np.testing.assert_allclose(got[:, 5:, 5:], (hm[0] + u) / 2, rtol=1e-6)
+    np.testing.assert_array_equal(got[:, 4, :], u)
+
+
+def test_trimmed_keeps_at_least_one_value() -> None:
+    assert [trim_count(n) for n in (1, 2, 4, 5, 9, 10, 64)] == [0, 0, 0, 1, 1, 2, 12]
+    assert [trim_count(n, 0.5) for n in (1, 2, 3, 4)] == [0, 0, 1, 1]
+    hm = np.array([1.0, 3.0], np.float32).reshape(2, 1, 1, 1)
+    got = aggregate_trimmed(hm, np.zeros((2, 2), np.int64), (1, 1))
+    assert got.item() == pytest.approx(2.0)  # N = 2 drops nothing
+
+
+@pytest.mark.parametrize("rule", ["median", "trimmed"])
+def test_robust_rules_reject_no_patches_and_misfitting_placements(rule: str) -> None:
+    hm = np.ones((2, 8, 4, 4), np.float32)
+    with pytest.raises(ValueError, match="undefined"):
+        aggregate(rule, hm[:0], np.zeros((0, 2), np.int64), (10, 10))
+    with pytest.raises(ValueError, match="do not fit"):
+        aggregate(rule, hm, np.array([[0, 0], [7, 0]]), (10, 10))
+    with pytest.raises(ValueError, match="do not fit"):
+        aggregate(rule, hm, np.array([[0, -1], [0, 0]]), (10, 10))
+    with pytest.raises(ValueError, match="placements"):
+        aggregate(rule, hm, np.array([[0, 0]]), (10, 10))
+    with pytest.raises(ValueError, match="expected heatmaps"):
+        aggregate(rule, hm[0], np.array([[0, 0]]), (10, 10))
+
+
+@pytest.mark.parametrize("rule", ["mean", "median", "trimmed"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_aggregated_peaks_recover_global_corner_locations(seed: int) -> None:
+def test_aggregated_peaks_recover_global_corner_locations(seed: int, rule: str) -> None:
     rng = np.random.default_rng(seed)
     corners = rng.uniform(220, 380, size=(8, 2))  # sub-pixel, so sub-cell, positions
     centres = random_centres((220, 220, 160, 160), (640, 480), 64, GRID, rng)
     hm = gaussian_maps(centres, corners, GRID)
     canvas = Canvas.covering(centres, GRID)
-    agg = aggregate("mean", hm, canvas.placement(centres, GRID), canvas.shape)
+    agg = aggregate(rule, hm, canvas.placement(centres, GRID), canvas.shape)
     peaks = find_peaks(agg, canvas)
     assert peaks.refined.all()
     err_cells = np.linalg.norm(peaks.xy - corners, axis=1) / GRID.scale_px

@@ -151,7 +151,7 @@ def test_bb8_oracle_recovers_the_pose() -> None:
     np.testing.assert_allclose(res.corners_2d, gt_corners(meta), atol=1e-6)
     assert res.region == region
     assert res.inliers == 8
-    assert res.score == 1.0  # every corner a PnP inlier
+    assert res.score == pytest.approx(1.0, abs=1e-6)  # every corner a PnP inlier, exact corners
     assert timings.detect_ms == 0.0
     assert timings.infer_ms > 0.0
 

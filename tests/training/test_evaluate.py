@@ -182,6 +182,18 @@ def test_missing_pose_counts_as_failure(dataset: BopDataset) -> None:
     assert ev.curves["overall"]["proj_2d"]["accuracy"][-1] == pytest.approx(0.75)
 
 
+def test_metrics_carry_the_score_calibration_per_object_and_overall(dataset: BopDataset) -> None:
+    ev = evaluate_models(dataset, [oracle_model(dataset, missing={2})], quiet())  # the oracle scores 0.9
+    for part in (ev.metrics["objects"]["fixture"], ev.metrics["overall"]):
+        cal = part["calibration"]
+        assert (cal["n_instances"], cal["n_poses"]) == (4, 3)
+        assert [(r["n_poses"], r["coverage"], r["proj_2d_5px"]) for r in cal["thresholds"]] == [(3, 0.75, 1.0)] * 10
+        assert [b["n_poses"] for b in cal["bins"]] == [0] * 9 + [3]
+        assert cal["roc_auc_proj_2d_5px"] is None  # every pose is right: no wrong one to rank below
+    nothing = evaluate_models(dataset, [oracle_model(dataset, missing={0, 1, 2, 3})], quiet())
+    assert nothing.metrics["overall"]["calibration"] is None
+
+
 def test_occlusion_breakdown_puts_each_instance_in_one_bin(dataset: BopDataset) -> None:
     ev = evaluate_models(dataset, [oracle_model(dataset, missing={3})], quiet())
     bins = ev.metrics["objects"]["fixture"]["by_occlusion"]
@@ -305,6 +317,12 @@ def test_patchpose_eval_with_the_fixture_network_writes_bop_results(dataset: Bop
     summary = metrics["overall"]["summary"]
     assert summary["n_instances"] == 4
     assert 0.0 <= summary["proj_2d_5px"] <= summary["pose_rate"] <= 1.0
+    for part in (metrics["objects"]["fixture"], metrics["overall"]):
+        cal, s = part["calibration"], part["summary"]
+        assert cal is not None
+        assert (cal["n_instances"], cal["n_poses"]) == (s["n_instances"], s["n_poses"])
+        assert cal["thresholds"][0]["coverage"] == pytest.approx(s["pose_rate"])
+        assert sum(b["n_poses"] for b in cal["bins"]) == s["n_poses"]
 
     with (out / RESULTS_FILE).open() as f:
         rows = list(csv.reader(f))

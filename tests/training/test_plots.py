@@ -11,16 +11,29 @@ import pytest
 
 from service.cli import main as cli_main
 from tests.onnx_fixture import build_fixture_model
+from tests.training.test_calibration import KNOWN as KNOWN_POSED
+from tests.training.test_calibration import instance
 from tests.training.test_evaluate import write_tiny_bop
-from training.evaluate import CURVES_FILE, PLOT_FILES, InstanceResult, curves, curves_by_occlusion
+from training.evaluate import (
+    CALIBRATION_PLOT_FILE,
+    CURVES_FILE,
+    METRICS_FILE,
+    PLOT_FILES,
+    InstanceResult,
+    calibration,
+    curves,
+    curves_by_occlusion,
+)
 from training.evaluate import main as eval_main
 from training.plots import (
     DPI,
     PANEL_IN,
     PlotError,
     bin_series,
+    calibration_of,
     method_series,
     plot_bins,
+    plot_calibration,
     plot_comparison,
     write_eval_plots,
 )
@@ -135,6 +148,46 @@ def test_plot_curves_command(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "re-run" in capsys.readouterr().err
 
 
+def metrics_json(objects: dict[str, list[InstanceResult]]) -> dict[str, Any]:
+    """The calibration parts of what ``evaluate_models`` puts into ``metrics.json``."""
+    pooled = [r for rs in objects.values() for r in rs]
+    return {
+        "objects": {name: {"calibration": calibration(rs)} for name, rs in objects.items()},
+        "overall": {"calibration": calibration(pooled)},
+    }
+
+
+def test_eval_plots_write_calibration_only_with_calibration(tmp_path: Path) -> None:
+    unposed = [instance(None, INF, INF)]
+    content = json.loads(json.dumps(metrics_json({"obj": KNOWN_POSED})))  # as read back from the file
+    ev = write_eval_dir(tmp_path / "ev", curves_json(KNOWN))
+    (ev / METRICS_FILE).write_text(json.dumps(content))
+    written = write_eval_plots(ev)
+    assert [p.name for p in written] == [*PLOT_FILES, CALIBRATION_PLOT_FILE]
+    assert png_size(ev / CALIBRATION_PLOT_FILE) == (PANEL_PX[0], 2 * PANEL_PX[1])  # curves above reliability
+    cases: list[tuple[str, dict[str, Any] | None]] = [("none", None), ("old", {"objects": {"obj": {}}, "overall": {}})]
+    for name, metrics in cases:
+        path = write_eval_dir(tmp_path / name, curves_json(KNOWN))
+        if metrics is not None:
+            (path / METRICS_FILE).write_text(json.dumps(metrics))
+        assert [p.name for p in write_eval_plots(path)] == list(PLOT_FILES)
+        assert not (path / CALIBRATION_PLOT_FILE).exists()
+    # two objects: pooled and the one with poses get a column, the one without poses none
+    two = metrics_json({"obj": KNOWN_POSED, "blind": unposed})
+    a, b = curves_json(KNOWN, "obj"), curves_json(KNOWN[:2], "blind")
+    objs = {**a["objects"], **b["objects"]}
+    by_occ = {"objects": {**a["by_occlusion"]["objects"], **b["by_occlusion"]["objects"]}, "overall": {}}
+    ev2 = write_eval_dir(tmp_path / "two", {"objects": objs, "overall": a["overall"], "by_occlusion": by_occ})
+    (ev2 / METRICS_FILE).write_text(json.dumps(two))
+    assert write_eval_plots(ev2)[-1].name == CALIBRATION_PLOT_FILE
+    assert png_size(ev2 / CALIBRATION_PLOT_FILE) == (2 * PANEL_PX[0], 2 * PANEL_PX[1])
+    assert calibration_of(two, "blind") is None
+    with pytest.raises(PlotError, match="no calibration"):
+        plot_calibration(two, tmp_path / "bad.png", ["blind"])
+    with pytest.raises(PlotError, match="no object"):
+        calibration_of(two, "nope")
+
+
 def test_eval_plots_flag(tmp_path: Path) -> None:
     write_tiny_bop(tmp_path / "bop")
     build_fixture_model(tmp_path / "models")
@@ -142,5 +195,7 @@ def test_eval_plots_flag(tmp_path: Path) -> None:
     argv = ["--dataset", str(tmp_path / "bop"), "--models", str(tmp_path / "models"), "--out", str(out)]
     assert eval_main([*argv, "--gt-region", "--num-patches", "16", "--plots", "--no-progress"]) == 0
     assert all(png_size(out / name) == PANEL_PX for name in PLOT_FILES)
+    assert json.loads((out / METRICS_FILE).read_text())["objects"]["fixture"]["calibration"] is not None
+    assert png_size(out / CALIBRATION_PLOT_FILE) == (PANEL_PX[0], 2 * PANEL_PX[1])
     by_occ = json.loads((out / CURVES_FILE).read_text())["by_occlusion"]
     assert by_occ["overall"]["0 %"]["n_instances"] == 2
