@@ -206,11 +206,18 @@ def plot_comparison(
     out_png: Path,
     metrics: Sequence[str] = ("2d", "add"),
     obj: str | None = None,
+    only: Sequence[str] = (),
 ) -> Path:
-    """Evaluations (label, curves) overlaid: a row per metric, a panel per subset non-empty in any; a PNG."""
+    """Evaluations (label, curves) overlaid: a row per metric, a panel per subset non-empty in any (or only the
+    subsets named in ``only``, in that order, each non-empty in some evaluation); a PNG."""
     if not evaluations:
         raise PlotError("nothing to compare")
     names = nonempty_subsets([c for _, c in evaluations], obj)
+    if only:
+        missing = [n for n in only if n not in names]
+        if missing:
+            raise PlotError(f"no evaluation has instances in subsets {missing} (non-empty: {names})")
+        names = list(only)
     labels = [label for label, _ in evaluations]
     if len(set(labels)) != len(labels):
         raise PlotError(f"labels must be unique, got {labels}")
@@ -332,6 +339,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--out", type=Path, required=True, help="output PNG")
     p.add_argument("--object", default=None, help="one object's curves (default: all objects pooled)")
     p.add_argument("--metrics", nargs="+", choices=sorted(METRICS), default=["2d", "add"], help="rows of the figure")
+    p.add_argument(
+        "--subsets", nargs="+", default=[], metavar="NAME",
+        help='panels: "all" and/or occlusion bins such as "40-60 %%" (default: every non-empty one)',
+    )  # fmt: skip
     return p.parse_args(list(argv))
 
 
@@ -342,7 +353,7 @@ def main(argv: Sequence[str]) -> int:
         if len(labels) != len(args.eval):
             raise PlotError(f"{len(labels)} labels for {len(args.eval)} evaluations")
         evaluations = [(label, read_curves(d)) for label, d in zip(labels, args.eval, strict=True)]
-        out = plot_comparison(evaluations, args.out, args.metrics, args.object)
+        out = plot_comparison(evaluations, args.out, args.metrics, args.object, args.subsets)
     except PlotError as exc:
         print(f"patchpose plot-curves: {exc}", file=sys.stderr)
         return 2

@@ -2,33 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
-import sys
 from dataclasses import replace
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
 from service.estimator import EstimatorConfig
+from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
 from tests.training.fake_bop import OBJ_ID, write_fake_bop
 from training.bop import BopDataset
 from training.evaluate import EvalConfig, evaluate_models, load_models, summarise
-
-SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "inference_rules.py"
-
-
-def load_script() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("inference_rules", SCRIPT)
-    assert spec is not None
-    assert spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def fake_suite(root: Path) -> Path:
@@ -40,7 +26,7 @@ def fake_suite(root: Path) -> Path:
 
 
 def test_variants_change_only_their_fields() -> None:
-    bench = load_script()
+    bench = load_script("inference_rules")
     assert bench.estimator_config("mean") == EstimatorConfig()
     assert bench.estimator_config("multi") == replace(EstimatorConfig(), pose_rule="multi")
     assert bench.estimator_config("guided").sampling == "guided"
@@ -57,7 +43,7 @@ def test_variants_change_only_their_fields() -> None:
 
 
 def test_smoke_run_pools_kinds_per_bin_and_matches_eval(tmp_path: Path) -> None:
-    bench = load_script()
+    bench = load_script("inference_rules")
     suite = fake_suite(tmp_path / "suite")
     models = tmp_path / "models"
     build_fixture_model(models, obj_id=OBJ_ID, region_size_px=96)

@@ -2,32 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import struct
-import sys
 from pathlib import Path
-from types import ModuleType
 
+from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
 from tests.training.fake_bop import OBJ_ID, write_fake_bop
 from training.plots import DPI, PANEL_IN
 
-SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "runtime_ablations.py"
-
-
-def load_script() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("runtime_ablations", SCRIPT)
-    assert spec is not None
-    assert spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
 
 def test_settings_share_the_uniform_gt_runs() -> None:
-    bench = load_script()
+    bench = load_script("runtime_ablations")
     s = bench.settings([1, 16], [16], "gt")
     assert [(x.ablation, x.num_patches, x.sampling) for x in s] == [
         ("patches", 1, "uniform"),
@@ -40,7 +26,7 @@ def test_settings_share_the_uniform_gt_runs() -> None:
 
 
 def test_smoke_run_writes_json_table_and_plot(tmp_path: Path) -> None:
-    bench = load_script()
+    bench = load_script("runtime_ablations")
     root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=3)
     build_fixture_model(tmp_path / "models", obj_id=OBJ_ID, region_size_px=96)
     out = tmp_path / "out"

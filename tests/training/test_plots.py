@@ -143,6 +143,9 @@ def test_plot_curves_command(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert cli_main(argv) == 0
     assert png_size(out) == (3 * PANEL_PX[0], 2 * PANEL_PX[1])
     assert cli_main([*argv[:-2], "--labels", "one", "--out", str(out)]) == 2
+    assert cli_main([*argv, "--subsets", "all", "40-60 %"]) == 0  # only these panels, in this order
+    assert png_size(out) == (2 * PANEL_PX[0], 2 * PANEL_PX[1])
+    assert cli_main([*argv, "--subsets", "60-80 %"]) == 2  # empty in both
     old = write_eval_dir(tmp_path / "old", {k: v for k, v in curves_json(KNOWN).items() if k != "by_occlusion"})
     assert cli_main(["plot-curves", "--eval", str(old), "--out", str(out), "--metrics", "2d"]) == 2
     assert "re-run" in capsys.readouterr().err
