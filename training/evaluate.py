@@ -36,7 +36,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal
@@ -360,11 +360,50 @@ def evaluate_frame(
 
 def patch_estimator(model: EvalModel) -> PoseEstimator:
     """The model's estimator as the service's :class:`PoseEstimator` (what patch-sampling ablations need)."""
-    if not isinstance(model.estimator, PoseEstimator):
+    est = model.estimator.estimator if isinstance(model.estimator, DetectedBy) else model.estimator
+    if not isinstance(est, PoseEstimator):
         raise EvaluationError(
-            f"model {model.meta.name!r}: mask sampling needs a PoseEstimator, got {type(model.estimator).__name__}"
+            f"model {model.meta.name!r}: mask sampling needs a PoseEstimator, got {type(est).__name__}"
         )
-    return model.estimator
+    return est
+
+
+@dataclass(frozen=True)
+class DetectedBy:
+    """A patch network's :class:`PoseEstimator` that poses in the regions of another ``detector``.
+
+    What a comparison needs so that every method gets the same detection (the bundled patch network's, as the
+    holistic baselines do): a call without a region asks ``detector`` for up to ``max_instances`` regions
+    (``max_instances`` of the call overrides it) and estimates in each with the call's ``seed``; a call with
+    a region goes straight to ``estimator``.
+    """
+
+    estimator: PoseEstimator
+    detector: Detector
+    max_instances: int
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+    ) -> tuple[list[PoseResult], Timings]:
+        if region is not None:
+            return self.estimator.estimate(image_rgb, K, region, num_patches, seed, max_instances)
+        t0 = time.perf_counter()
+        cap = self.max_instances if max_instances is None else max_instances
+        regions = list(self.detector(image_rgb))[:cap]
+        total = Timings(detect_ms=(time.perf_counter() - t0) * 1e3)
+        poses: list[PoseResult] = []
+        for reg in regions:
+            found, t = self.estimator.estimate(image_rgb, K, reg, num_patches, seed, 1)
+            poses += found
+            for f in fields(Timings):
+                setattr(total, f.name, getattr(total, f.name) + getattr(t, f.name))
+        return poses, total
 
 
 def oracle_centres(
@@ -750,7 +789,9 @@ def load_models(
     A patch network gets a :class:`PoseEstimator`; a holistic baseline (metadata ``family`` ``holistic-*``) a
     :class:`service.holistic.HolisticEstimator` whose detector, for detection in the loop, is the detection
     pass of the patch network of the same object in ``detector_models_dir`` (:func:`patch_detector`).
-    Without ``detector_models_dir`` a baseline has no detector and needs ``EvalConfig.gt_region``.
+    Without ``detector_models_dir`` a baseline has no detector and needs ``EvalConfig.gt_region``; with it a
+    patch network, too, poses in that detector's regions (:class:`DetectedBy`), so that methods compared on
+    a split share one detection.
     """
     loaded = [OnnxModel.load(p) for p in find_model_files(models_dir)]
     if names:
@@ -766,9 +807,12 @@ def load_models(
 
 def eval_model(model: OnnxModel, config: EstimatorConfig, detector_models_dir: Path | None = None) -> EvalModel:
     """``model`` with the estimator its metadata's ``family`` calls for (see :func:`load_models`)."""
-    if model.meta.family == "patch-heatmap":
-        return EvalModel(meta=model.meta, estimator=PoseEstimator(model.meta, model.predict, config))
     detector = None if detector_models_dir is None else patch_detector(detector_models_dir, model.meta.obj_id, config)
+    if model.meta.family == "patch-heatmap":
+        own = PoseEstimator(model.meta, model.predict, config)
+        if detector is None:
+            return EvalModel(meta=model.meta, estimator=own)
+        return EvalModel(meta=model.meta, estimator=DetectedBy(own, detector, config.max_instances))
     holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
 
@@ -837,7 +881,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     )
     p.add_argument(
         "--detector-models", type=Path, default=None, metavar="DIR",
-        help="holistic baselines: detect with the object's patch network in DIR (else they need --gt-region)",
+        help="detect with the object's patch network in DIR: needed by holistic baselines (or --gt-region); "
+        "patch networks then share that detection",
     )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")

@@ -33,3 +33,27 @@ def test_table_rates_and_retention(tmp_path: Path, capsys: pytest.CaptureFixture
     assert bench.main(argv) == 0
     assert "| box | shapes | 0.50 | 0.40 | 0.80 |" in capsys.readouterr().out
     assert bench.main([*argv[:-2], "0", "20-40"]) == 2
+
+
+def test_several_methods_get_a_method_column_a_wins_table_and_a_plot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bench = load_script("suite_table")
+    ours, base = tmp_path / "ours", tmp_path / "base"
+    for b, (o, x) in {"0": (0.9, 0.8), "20-40": (0.6, 0.5), "40-60": (0.3, 0.4)}.items():
+        write(ours, "box", "objects", b, o, o / 2)
+        write(base, "box", "objects", b, x, x / 4)
+    roots = {"ours": ours, "base": base}
+    out = bench.comparison_table(roots, ["box"], ["objects"], ["0", "40-60"], "proj_2d_5px").splitlines()
+    assert out[0] == "| object | occluders | method | 0 % | 40-60 % | kept at 40-60 % |"
+    assert out[2:] == ["| box | objects | ours | 0.90 | 0.30 | 0.33 |", "| box | objects | base | 0.80 | 0.40 | 0.50 |"]
+    wins = bench.wins_table(roots, ["box"], ["objects"], ["0", "20-40", "40-60"])
+    assert "| box | objects | 20-40 % |" in wins  # at 40-60 % ours loses on 2D, so that bin is not won
+    assert "ours beats every other method on 1 of 2 occluded cells." in wins
+    png = tmp_path / "cmp.png"
+    argv = [str(ours), str(base), "--labels", "ours", "base", "--objects", "box", "--kinds", "objects"]
+    assert bench.main([*argv, "--bins", "0", "20-40", "40-60", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| box | objects | base | 0.80 | 0.50 | 0.40 | 0.50 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        bench.main([*argv[:3], "--labels", "ours", "--objects", "box"])

@@ -16,7 +16,16 @@ from training.baselines.config import preset
 from training.baselines.export import export_baseline
 from training.baselines.train import baseline_metadata
 from training.bop import BopDataset
-from training.evaluate import EvalConfig, EvalModel, EvaluationError, evaluate_models, gt_region, load_models, main
+from training.evaluate import (
+    DetectedBy,
+    EvalConfig,
+    EvalModel,
+    EvaluationError,
+    evaluate_models,
+    gt_region,
+    load_models,
+    main,
+)
 
 from ..fake_bop import OBJ_ID
 from .test_export import CAMERA, baseline_checkpoint
@@ -74,6 +83,31 @@ def test_load_models_builds_holistic_estimators_with_a_patch_detector(fake_bop: 
 
     with pytest.raises(EvaluationError, match="exactly one patch network"):
         load_models(baselines, [], EstimatorConfig(), detector_models_dir=baselines)
+
+
+def test_a_patch_network_with_detector_models_poses_in_that_detectors_regions(fake_bop: Path, tmp_path: Path) -> None:
+    """The comparison's shared detection: a patch network loaded with ``detector_models_dir`` estimates in the
+    regions of the other directory's patch network, exactly as if it had been given them."""
+    build_fixture_model(tmp_path / "candidates", "candidate", obj_id=OBJ_ID)
+    build_fixture_model(tmp_path / "detectors", "detector", obj_id=OBJ_ID)
+    (m,) = load_models(tmp_path / "candidates", [], EstimatorConfig(), detector_models_dir=tmp_path / "detectors")
+    assert isinstance(m.estimator, DetectedBy)
+    (det,) = load_models(tmp_path / "detectors", [], EstimatorConfig())
+    assert isinstance(det.estimator, PoseEstimator)
+
+    ds = BopDataset(fake_bop, "test")
+    image, K = ds.rgb(ds.frames()[0]), ds.frames()[0].K
+    regions = m.estimator.detector(image)
+    assert regions == [d.region for d in det.estimator.detect(image, max_instances=8)]
+    assert regions, "the fixture detector finds the fixture object"
+    poses, timings = m.estimator.estimate(image, K, seed=3)
+    alone, _ = m.estimator.estimator.estimate(image, K, region=regions[0], seed=3)
+    assert [p.region for p in poses] == [regions[0]] == [p.region for p in alone]
+    np.testing.assert_array_equal(poses[0].t_m2c, alone[0].t_m2c)
+    assert timings.detect_ms > 0
+    assert timings.infer_ms > 0
+    none, _ = m.estimator.estimate(image, K, seed=3, max_instances=0)
+    assert none == []
 
 
 def test_eval_cli_detects_for_baselines_with_detector_models_and_refuses_without(
