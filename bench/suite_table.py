@@ -45,6 +45,10 @@ def retained(rates: dict[str, float | None]) -> float | None:
     return None if base is None or occ is None or base == 0 else occ / base
 
 
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
+
+
 def table(root: Path, objects: Sequence[str], kinds: Sequence[str], bins: Sequence[str], metric: str) -> str:
     """One Markdown table of ``metric``: rows object x kind, columns the bins and the 40-60 % retention."""
     head = "| object | occluders | " + " | ".join(f"{b} %" for b in bins) + " | kept at 40-60 % |"
@@ -52,14 +56,9 @@ def table(root: Path, objects: Sequence[str], kinds: Sequence[str], bins: Sequen
     for obj in objects:
         for kind in kinds:
             rates = {b: rate(root, obj, kind, b, metric) for b in bins}
-            cells = ["-" if v is None else f"{v:.2f}" for v in rates.values()]
-            kept = retained(rates)
-            lines.append(f"| {obj} | {kind} | " + " | ".join(cells) + f" | {'-' if kept is None else f'{kept:.2f}'} |")
+            cells = " | ".join(_fmt(v) for v in rates.values())
+            lines.append(f"| {obj} | {kind} | {cells} | {_fmt(retained(rates))} |")
     return "\n".join(lines) + "\n"
-
-
-def _fmt(v: float | None) -> str:
-    return "-" if v is None else f"{v:.2f}"
 
 
 def comparison_table(
