@@ -151,6 +151,13 @@ class Timings:
     accumulate_ms: float = 0.0
     pnp_ms: float = 0.0
 
+    def add(self, other: Timings) -> None:
+        """Accumulate ``other``'s stage times into these (one call made of several)."""
+        self.detect_ms += other.detect_ms
+        self.infer_ms += other.infer_ms
+        self.accumulate_ms += other.accumulate_ms
+        self.pnp_ms += other.pnp_ms
+
 
 class Estimator(Protocol):
     """Pose estimation on one image (:class:`PoseEstimator`, ``service.holistic.HolisticEstimator``).

@@ -36,7 +36,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal
@@ -401,8 +401,7 @@ class DetectedBy:
         for reg in regions:
             found, t = self.estimator.estimate(image_rgb, K, reg, num_patches, seed, 1)
             poses += found
-            for f in fields(Timings):
-                setattr(total, f.name, getattr(total, f.name) + getattr(t, f.name))
+            total.add(t)
         return poses, total
 
 
@@ -802,12 +801,17 @@ def load_models(
         loaded = [by_name[n] for n in names]
     if not loaded:
         raise EvaluationError(f"no models found in {models_dir}")
-    return [eval_model(m, config, detector_models_dir) for m in loaded]
+    if detector_models_dir is None:
+        return [eval_model(m, config) for m in loaded]
+    detectors = [OnnxModel.load(p) for p in find_model_files(detector_models_dir)]
+    return [
+        eval_model(m, config, patch_detector(detectors, m.meta.obj_id, config, detector_models_dir)) for m in loaded
+    ]
 
 
-def eval_model(model: OnnxModel, config: EstimatorConfig, detector_models_dir: Path | None = None) -> EvalModel:
-    """``model`` with the estimator its metadata's ``family`` calls for (see :func:`load_models`)."""
-    detector = None if detector_models_dir is None else patch_detector(detector_models_dir, model.meta.obj_id, config)
+def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | None = None) -> EvalModel:
+    """``model`` with the estimator its metadata's ``family`` calls for, detecting with ``detector`` when given
+    (see :func:`load_models`)."""
     if model.meta.family == "patch-heatmap":
         own = PoseEstimator(model.meta, model.predict, config)
         if detector is None:
@@ -817,10 +821,10 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector_models_dir: P
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
 
 
-def patch_detector(models_dir: Path, obj_id: int, config: EstimatorConfig) -> Detector:
-    """The detection pass of the one patch network of ``obj_id`` in ``models_dir``, as a holistic detector."""
-    found = [m for m in (OnnxModel.load(p) for p in find_model_files(models_dir)) if m.meta.obj_id == obj_id]
-    patch = [m for m in found if m.meta.family == "patch-heatmap"]
+def patch_detector(models: Sequence[OnnxModel], obj_id: int, config: EstimatorConfig, models_dir: Path) -> Detector:
+    """The detection pass of the one patch network of ``obj_id`` among ``models`` (those of ``models_dir``, loaded
+    once for all the evaluated models), as a holistic detector."""
+    patch = [m for m in models if m.meta.obj_id == obj_id and m.meta.family == "patch-heatmap"]
     if len(patch) != 1:
         raise EvaluationError(
             f"detection for object {obj_id} needs exactly one patch network of it in {models_dir}, "

@@ -16,6 +16,7 @@ from service.estimator import (
     PoseResult,
     PredictOutputError,
     Region,
+    Timings,
 )
 from service.geometry import bbox_corners, diameter, project, quat_wxyz_to_R, rotation_angle_deg
 from service.grid import HeatmapGrid
@@ -444,3 +445,9 @@ def test_invalid_sampling_settings_are_rejected() -> None:
     for frac in (0.0, 1.5):
         with pytest.raises(ValueError, match="guided_keep_fraction"):
             PoseEstimator(meta, uniform_predict, EstimatorConfig(sampling="guided", guided_keep_fraction=frac))
+
+
+def test_timings_add_accumulates_every_stage() -> None:
+    total = Timings(detect_ms=1.0, infer_ms=2.0)
+    total.add(Timings(detect_ms=0.5, infer_ms=1.0, accumulate_ms=3.0, pnp_ms=4.0))
+    assert total == Timings(detect_ms=1.5, infer_ms=3.0, accumulate_ms=3.0, pnp_ms=4.0)
