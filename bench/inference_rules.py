@@ -56,6 +56,7 @@ VARIANTS: Mapping[str, Mapping[str, Any]] = {
     "geometric": {"aggregation": "geometric"},
     "multi": {"pose_rule": "multi"},
     "guided": {"sampling": "guided"},
+    "rescale": {"rescale": True},
 }
 """Variant name -> the :class:`EstimatorConfig` fields it changes (``mean`` is the service's default)."""
 

@@ -4,7 +4,8 @@
 
 Prints the median wall-clock time of repeated requests (the first one, a warm-up, excluded) and the
 server's own ``timings_ms`` of the last request, for a request with a ``region`` (the pose stage only)
-and one with detection in the loop.
+and one with detection in the loop; each for the paper's single pass and for the calibrated rescaled pass
+(``PATCHPOSE_RESCALE``, the default for models that carry the calibration), with their ratio from the same run.
 """
 
 from __future__ import annotations
@@ -43,14 +44,19 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=10)
     args = p.parse_args()
     image = args.image.read_bytes()
-    with TestClient(create_app(Settings(models_dir=args.models))) as client:
-        while client.get("/health/ready").status_code != 200:
-            time.sleep(0.2)
-        base = {"objects": args.object, "seed": "0"}
-        for name, data in (("region", {**base, "region": args.region}), ("detection", base)):
-            median_ms, timings = measure(client, image, data, args.repeats)
-            stages = ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
-            print(f"{name:9s} p50 {median_ms:.0f} ms  ({stages})")
+    base = {"objects": args.object, "seed": "0"}
+    medians: dict[tuple[str, bool], float] = {}
+    for rescale in (False, True):
+        with TestClient(create_app(Settings(models_dir=args.models, rescale=rescale))) as client:
+            while client.get("/health/ready").status_code != 200:
+                time.sleep(0.2)
+            for name, data in (("region", {**base, "region": args.region}), ("detection", base)):
+                medians[name, rescale], timings = measure(client, image, data, args.repeats)
+                stages = ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
+                label = f"{name} {'rescaled' if rescale else 'single'}"
+                print(f"{label:18s} p50 {medians[name, rescale]:.0f} ms  ({stages})")
+    for name in ("region", "detection"):
+        print(f"{name}: rescaled / single pass = {medians[name, True] / medians[name, False]:.2f}")
 
 
 if __name__ == "__main__":

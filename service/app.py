@@ -105,9 +105,11 @@ class ModelRegistry:
                     model.predict, s.batching(), name=name, on_batch=self.metrics.batch_observer(name)
                 )
                 self.metrics.track_queue(name, queue_depth(batcher))
-                config = EstimatorConfig(num_patches=s.default_num_patches, max_instances=s.default_max_instances)
+                config = EstimatorConfig(
+                    num_patches=s.default_num_patches, max_instances=s.default_max_instances, rescale=s.rescale
+                ).for_model(model.meta)
                 served[name] = ServedModel(model, batcher, PoseEstimator(model.meta, batcher, config))
-                log.info("loaded %s from %s", name, path)
+                log.info("loaded %s from %s (rescaled pass: %s)", name, path, "on" if config.rescale else "off")
         except ModelLoadError:
             for m in served.values():
                 m.batcher.close()

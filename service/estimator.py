@@ -27,6 +27,11 @@ draws the other ``n - n1`` near the best ``guided_keep_fraction`` of them
 near those that do) there is nothing to be guided by and the second pass is drawn uniformly too:
 by definition, not as an error recovery.
 
+**Rescaling** (``EstimatorConfig.rescale``, needs the model's ``ModelMetadata.rescale`` calibration): each
+region's first pose is re-estimated ``passes`` times on the image resized so that the object appears at
+the calibrated distance (:mod:`service.rescale`); ``n`` more patches per pass, and the calibrated depth
+bias is divided out of the final translation. Given ``centres`` are the first pass's.
+
 **Pose score** (``PoseResult.score`` in ``[0, 1]``): the product of the heatmap agreement
 (:class:`PeakScore`) and the pose's rigid consistency with its corners
 (:func:`service.confidence.corner_consistency`: ``exp(-r / (0.05 d))``, ``r`` the worst corner's
@@ -52,6 +57,7 @@ map, components); ``accumulate_ms`` the pose stage's aggregation, peaks (and loc
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -63,7 +69,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.confidence import corner_consistency
 from service.detection import DetectionConfig, coverage_map, detect_centres
-from service.geometry import R_to_quat_wxyz
+from service.geometry import R_to_quat_wxyz, project
 from service.grid import Canvas, HeatmapGrid
 from service.heatmaps import (
     Peaks,
@@ -77,6 +83,7 @@ from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_
 from service.metadata import ModelMetadata
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig, PnPError, solve_pnp
+from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
 from service.sampling import (
     NoEvidenceError,
     NoLatticePointError,
@@ -228,6 +235,9 @@ class EstimatorConfig:
             maximum (in ``[0, 1]``).
         hypothesis_nms_cells: ``"multi"``: a local maximum dominates the window of this radius in heatmap
             cells (Chebyshev, ``>= 1``), so a corner's hypotheses lie more than this apart.
+        rescale: re-estimate each pose with the object resized to the model's calibrated apparent distance
+            (``ModelMetadata.rescale``, :mod:`service.rescale`); the model must carry that calibration
+            (:meth:`for_model` turns it off for one that does not, as the service and ``patchpose eval`` do).
     """
 
     num_patches: int = 64
@@ -244,6 +254,11 @@ class EstimatorConfig:
     max_hypotheses: int = 3
     hypothesis_min_ratio: float = 0.3
     hypothesis_nms_cells: int = 2
+    rescale: bool = False
+
+    def for_model(self, meta: ModelMetadata) -> EstimatorConfig:
+        """This configuration for ``meta``'s network: ``rescale`` kept only if the model carries its calibration."""
+        return self if not self.rescale or meta.rescale is not None else dataclasses.replace(self, rescale=False)
 
 
 class PoseEstimator:
@@ -269,6 +284,9 @@ class PoseEstimator:
         if not 0.0 < config.guided_keep_fraction <= 1.0:
             raise ValueError(f"guided_keep_fraction must lie in (0, 1], got {config.guided_keep_fraction}")
         check_hypothesis_params(config.max_hypotheses, config.hypothesis_min_ratio, config.hypothesis_nms_cells)
+        if config.rescale and meta.rescale is None:
+            raise ValueError(f"model {meta.name!r} carries no rescale calibration (run patchpose calibrate)")
+        self._rescale = meta.rescale if config.rescale else None
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -350,28 +368,82 @@ class PoseEstimator:
         rng = np.random.default_rng(seed)
         results = []
         for reg in regions:
-            ti = time.perf_counter()
-            if given is not None:
-                patch_centres, hm = given, self._checked_heatmaps(image_rgb, given)
-            else:
-                patch_centres, hm = self._sample(image_rgb, reg, n, rng)
-            timings.infer_ms += (time.perf_counter() - ti) * 1e3
-
-            ta = time.perf_counter()
-            canvas = Canvas.covering(patch_centres, self.grid)
-            agg = self._aggregate(hm, canvas.placement(patch_centres, self.grid), canvas.shape)
-            peaks = find_peaks(agg, canvas)
-            score = self._score(agg, peaks)
-            hyps = None if self.config.pose_rule == "global" else self._hypotheses(agg, canvas)
-            timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
-
-            if hyps is None:
-                pose = pose_from_corners(self._corners_3d, peaks.xy, Km, self.config.pnp, rng, timings, reg, score)
-            else:
-                pose = self._pose_from_hypotheses(hyps, agg, canvas, Km, rng, timings, reg, score)
+            pose = self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given)
+            if pose is not None and self._rescale is not None:
+                pose = self._rescaled(image_rgb, Km, pose, n, rng, timings)
             if pose is not None:
                 results.append(pose)
         return results, timings
+
+    def _pose_in_region(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64],
+        reg: Region,
+        n: int,
+        rng: np.random.Generator,
+        timings: Timings,
+        given: NDArray[np.int64] | None = None,
+    ) -> PoseResult | None:
+        """One pass: patches in ``reg`` (``given`` centres or ``n`` sampled), aggregation, peaks, PnP with ``K``."""
+        ti = time.perf_counter()
+        if given is not None:
+            patch_centres, hm = given, self._checked_heatmaps(image_rgb, given)
+        else:
+            patch_centres, hm = self._sample(image_rgb, reg, n, rng)
+        timings.infer_ms += (time.perf_counter() - ti) * 1e3
+
+        ta = time.perf_counter()
+        canvas = Canvas.covering(patch_centres, self.grid)
+        agg = self._aggregate(hm, canvas.placement(patch_centres, self.grid), canvas.shape)
+        peaks = find_peaks(agg, canvas)
+        score = self._score(agg, peaks)
+        hyps = None if self.config.pose_rule == "global" else self._hypotheses(agg, canvas)
+        timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
+
+        if hyps is None:
+            return pose_from_corners(self._corners_3d, peaks.xy, K, self.config.pnp, rng, timings, reg, score)
+        return self._pose_from_hypotheses(hyps, agg, canvas, K, rng, timings, reg, score)
+
+    def _rescaled(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64],
+        first: PoseResult,
+        n: int,
+        rng: np.random.Generator,
+        timings: Timings,
+    ) -> PoseResult | None:
+        """The calibrated rescaled passes after ``first`` (:mod:`service.rescale`); ``None`` if one's PnP fails.
+
+        Each pass resizes the original image by the last pose's zoom factor, samples ``n`` patches in the
+        region of the model's ``region_size_px`` around that pose's projected origin (clipped to the first
+        region, mapped to the resized image), and solves with the resized camera, which gives the pose in
+        the original camera frame. The final translation has the calibrated bias divided out; ``corners_2d``
+        are mapped back to the original image, ``region`` is the first pass's (the detection's).
+        """
+        cal = self._rescale
+        assert cal is not None
+        pose, S = first, np.eye(3)
+        for _ in range(cal.passes):
+            ti = time.perf_counter()
+            zoom = zoom_factor(pose.t_m2c, cal.distance_mm, cal.max_zoom)
+            view, K_view, S = zoomed_view(image_rgb, K, zoom)
+            r = first.region
+            lo, hi = map_points(S, [[r.x, r.y], [r.x + r.w, r.y + r.h]])
+            centre = np.clip(project(np.zeros((1, 3)), K_view, pose.R_m2c, pose.t_m2c)[0], lo, hi)
+            timings.infer_ms += (time.perf_counter() - ti) * 1e3
+            reg = square_region(centre, self.meta.region_size_px)
+            found = self._pose_in_region(view, K_view, reg, n, rng, timings)
+            if found is None:
+                return None
+            pose = found
+        return dataclasses.replace(
+            pose,
+            t_m2c=debiased_translation(pose.t_m2c, cal.depth_bias),
+            corners_2d=map_points(np.linalg.inv(S), pose.corners_2d),
+            region=first.region,
+        )
 
     def _checked_heatmaps(self, image_rgb: NDArray[np.uint8], centres: NDArray[np.int64]) -> NDArray[np.float32]:
         hm = self._heatmaps(image_rgb, centres)

@@ -18,6 +18,10 @@ is repeated in the service's settings.
 Holistic models set ``input_size`` (equal to ``patch_size``, the side of the network's square input, so
 every reader of ``patch_size`` sees the input it feeds) and ``region_size_px`` is the side of the square
 image region that is resized to it.
+
+``rescale`` (patch models, optional, written by ``patchpose calibrate``): the scale normalisation of
+:mod:`service.rescale`, the apparent distance the estimator re-presents the object at, the number of
+such passes and the network's relative ``|t|`` bias there, measured on held-out renders.
 """
 
 from __future__ import annotations
@@ -58,6 +62,21 @@ class CameraIntrinsics(BaseModel):
         return K_from_intrinsics(self.fx, self.fy, self.cx, self.cy)
 
 
+class RescaleCalibration(BaseModel):
+    """How the estimator rescales a first pose's image for this network (:mod:`service.rescale`)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    distance_mm: float = Field(gt=0, description="apparent |t_m2c| the rescaled passes show the object at")
+    passes: int = Field(ge=1, le=4, description="rescaled passes after the first pose")
+    depth_bias: float = Field(
+        gt=-0.5, lt=0.5, description="median of |t_est| / |t_gt| - 1 after the passes; divided out of t"
+    )
+    max_zoom: float = Field(default=2.0, ge=1.0, description="the zoom factor is clipped to [1/max_zoom, max_zoom]")
+    measured_on: str = Field(description="dataset and split the bias was measured on")
+    n_images: int = Field(gt=0, description="poses the median was taken over")
+
+
 class ModelMetadata(BaseModel):
     """Self-description of one object's network (a patch-heatmap network or a holistic baseline: ``family``)."""
 
@@ -95,6 +114,7 @@ class ModelMetadata(BaseModel):
     camera: CameraIntrinsics = Field(description="intrinsics of the training renders: the default camera")
     region_size_px: int = Field(gt=0, description="side of the square region sampled around a detection")
     mesh_file: str | None = Field(default=None, description="mesh beside the ONNX file (PLY, mm)")
+    rescale: RescaleCalibration | None = Field(default=None, description="scale normalisation (module docstring)")
 
     @field_validator("corner_order")
     @classmethod
@@ -105,6 +125,8 @@ class ModelMetadata(BaseModel):
 
     @model_validator(mode="after")
     def _family_geometry(self) -> ModelMetadata:
+        if self.family != "patch-heatmap" and self.rescale is not None:
+            raise ValueError("rescale is a patch-heatmap model's field")
         if self.family == "patch-heatmap":
             if self.input_size is not None:
                 raise ValueError("input_size is a holistic model's field; patch-heatmap models have patch_size")

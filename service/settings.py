@@ -41,6 +41,11 @@ class Settings(BaseSettings):
     default_num_patches: int = Field(default=64, ge=1, description="patches sampled per region")
     max_num_patches: int = Field(default=1024, ge=1, description="largest num_patches a request may ask for")
     default_max_instances: int = Field(default=1, ge=1, description="instances per object when not asked")
+    rescale: bool = Field(
+        default=True,
+        description="re-estimate each pose at the model's calibrated apparent distance (service.rescale), "
+        "for models that carry the calibration (patchpose calibrate); others run the single pass",
+    )
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
 
     @model_validator(mode="after")

@@ -18,15 +18,20 @@ use it too and add ``family``.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Protocol, Self, TypeVar
 
+import onnx
 import torch
+from google.protobuf.message import DecodeError
+from onnx import numpy_helper
 
 from service.metadata import ModelMetadata
+from service.model import MODEL_FILE
 from training.network import NetworkConfig, PatchHeatmapNet
 
 CHECKPOINT_FILE = "ckpt.pt"
@@ -115,6 +120,38 @@ def read_payload(path: Path) -> dict[str, Any]:
     if not isinstance(raw, dict):
         raise CheckpointError(f"{path}: not a checkpoint (a {type(raw).__name__})")
     return raw
+
+
+def checkpoint_from_export(model_dir: Path) -> Checkpoint:
+    """An exported patch model (``model_dir`` with ``config.json`` and ``model.onnx``) as a checkpoint without
+    optimiser state: the network configuration and training record of ``config.json``, the weights of the ONNX
+    file's initialisers (their names are the ``state_dict``'s), its metadata. What ``--init`` needs to fine-tune a
+    shipped model whose training checkpoint is gone. Raises :class:`CheckpointError`.
+    """
+    model_dir = Path(model_dir)
+    try:
+        config = json.loads((model_dir / "config.json").read_text())
+        graph = onnx.load(str(model_dir / MODEL_FILE))
+        network = NetworkConfig.from_dict(config["network"])
+        meta = ModelMetadata.from_props({p.key: p.value for p in graph.metadata_props})
+        iteration, train = int(config["iterations"]), dict(config["train"])
+    except (OSError, KeyError, ValueError, DecodeError) as exc:
+        raise CheckpointError(f"{model_dir}: not an exported patch model: {exc}") from exc
+    state = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy()) for i in graph.graph.initializer}
+    expected = set(PatchHeatmapNet(network).state_dict())
+    if set(state) != expected:
+        raise CheckpointError(
+            f"{model_dir}: the ONNX initialisers {sorted(set(state) ^ expected)} do not match the network's parameters"
+        )
+    mesh = "" if meta.mesh_file is None else str(model_dir / meta.mesh_file)
+    return Checkpoint(
+        model=state, optimizer=None, iteration=iteration, network=network, train=train, meta=meta, mesh_path=mesh
+    )
+
+
+def load_init(path: Path) -> Checkpoint:
+    """The weights ``--init`` starts from: a checkpoint file, or an exported model directory."""
+    return checkpoint_from_export(path) if Path(path).is_dir() else load_checkpoint(path)
 
 
 def save_checkpoint(path: Path, ckpt: Checkpoint) -> None:

@@ -36,7 +36,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, Literal
@@ -134,6 +134,8 @@ class EvalModel:
 
     meta: ModelMetadata
     estimator: Estimator
+    rescaled: bool = False
+    """Whether ``estimator`` runs the model's calibrated rescaled pass (``meta.rescale``)."""
 
     @property
     def symmetric(self) -> bool:
@@ -719,6 +721,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "diameter_mm": dataset.models_info[m.meta.obj_id].diameter_mm,
             "symmetric": m.symmetric,
             "metric_3d": "ADI" if m.symmetric else "ADD",
+            "rescale": m.meta.rescale.model_dump() if m.rescaled and m.meta.rescale is not None else None,
             "summary": summarise(mine),
             "by_occlusion": breakdown(mine),
             "calibration": calibration(mine),
@@ -813,10 +816,12 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
     """``model`` with the estimator its metadata's ``family`` calls for, detecting with ``detector`` when given
     (see :func:`load_models`)."""
     if model.meta.family == "patch-heatmap":
-        own = PoseEstimator(model.meta, model.predict, config)
+        own_config = config.for_model(model.meta)
+        own = PoseEstimator(model.meta, model.predict, own_config)
         if detector is None:
-            return EvalModel(meta=model.meta, estimator=own)
-        return EvalModel(meta=model.meta, estimator=DetectedBy(own, detector, config.max_instances))
+            return EvalModel(meta=model.meta, estimator=own, rescaled=own_config.rescale)
+        estimator = DetectedBy(own, detector, config.max_instances)
+        return EvalModel(meta=model.meta, estimator=estimator, rescaled=own_config.rescale)
     holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
 
@@ -830,7 +835,8 @@ def patch_detector(models: Sequence[OnnxModel], obj_id: int, config: EstimatorCo
             f"detection for object {obj_id} needs exactly one patch network of it in {models_dir}, "
             f"found {[m.meta.name for m in patch]}"
         )
-    return pose_estimator_detector(PoseEstimator(patch[0].meta, patch[0].predict, config))
+    detection_only = replace(config, rescale=False)  # rescaling acts on poses, not on detection
+    return pose_estimator_detector(PoseEstimator(patch[0].meta, patch[0].predict, detection_only))
 
 
 def evaluate_split(
@@ -888,6 +894,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="detect with the object's patch network in DIR: needed by holistic baselines (or --gt-region); "
         "patch networks then share that detection",
     )  # fmt: skip
+    p.add_argument(
+        "--rescale", action=argparse.BooleanOptionalAction, default=True,
+        help="re-estimate each pose with the object resized to its calibrated distance, for models that carry the "
+        "calibration (patchpose calibrate), as the service does (default); --no-rescale: the paper's single pass",
+    )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
@@ -908,6 +919,7 @@ def main(argv: list[str]) -> int:
             aggregation=args.aggregation,
             pose_rule=args.pose_rule,
             sampling="guided" if args.sampling == "guided" else "uniform",
+            rescale=args.rescale,
         ),
         progress=not args.no_progress,
         sampling="uniform" if args.sampling == "guided" else args.sampling,

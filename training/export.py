@@ -87,6 +87,11 @@ def write_onnx(net: torch.nn.Module, example: torch.Tensor, meta: ModelMetadata,
             opset_version=opset,
             dynamo=False,
         )
+    write_metadata(path, meta)
+
+
+def write_metadata(path: Path, meta: ModelMetadata) -> None:
+    """Replace the ``metadata_props`` of the ONNX file at ``path`` by ``meta``'s (the graph is unchanged)."""
     model = onnx.load(str(path))
     del model.metadata_props[:]
     for key, value in meta.to_props().items():
@@ -231,7 +236,8 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
     out: dict[str, Any] = {
         "model": meta.name,
         "note": (
-            "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX); "
+            "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX, "
+            "with the estimator settings given; rescale: the model's metadata.rescale calibration); "
             "rates are fractions; for symmetric objects the 2D error is against the closest symmetric ground truth"
         ),
     }
@@ -242,6 +248,7 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
         obj = report["objects"][meta.name]
         out[label] = {
             "dataset": f"{Path(root).name}/{split}",
+            "estimator": report["config"]["estimator"],
             "summary": obj["summary"],
             "by_occlusion": obj["by_occlusion"],
         }

@@ -47,7 +47,7 @@ from service.metadata import CameraIntrinsics, ModelMetadata
 from training import metrics
 from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.bop import BopDataset, ObjectInfo
-from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, save_checkpoint
+from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, load_init, save_checkpoint
 from training.evaluate import gt_region, model_points
 from training.loop import LOG_FIELDS as LOG_FIELDS  # the run files' names and the schedule, re-exported
 from training.loop import TRAIN_LOG as TRAIN_LOG
@@ -304,9 +304,10 @@ def run_training(
 ) -> Checkpoint:
     """Train (or resume) and return the final checkpoint; rank 0 writes ``run_dir``.
 
-    ``init``: a checkpoint whose weights a new run starts from, its optimiser state and iteration
-    unused (a fresh schedule). The network must be the same up to the target σ and the layer widths;
-    wider layers are grown function-preservingly (:func:`training.network.widen_state_dict`).
+    ``init``: a checkpoint (or an exported model directory) whose weights a new run starts from, its
+    optimiser state and iteration unused (a fresh schedule). The network must be the same up to the
+    target σ and the layer widths; wider layers are grown function-preservingly
+    (:func:`training.network.widen_state_dict`).
     Ignored when ``resume`` finds ``run_dir``'s checkpoint.
     """
     torch.set_num_threads(cfg.threads)
@@ -318,7 +319,7 @@ def run_training(
     resumed = resume_checkpoint(ckpt_path, resume, load_checkpoint, inputs.net_config, net, opt, ctx.is_main)
     start = 0 if resumed is None else resumed
     if resumed is None and init is not None:
-        base = load_checkpoint(init)
+        base = load_init(init)
         comparable = ("sigma_px", "fc_sizes", "conv_channels")
         same = {k: getattr(inputs.net_config, k) for k in comparable}
         if dataclasses.replace(base.network, **same) != inputs.net_config:
@@ -464,7 +465,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument(
         "--init", type=Path, default=None, metavar="CKPT",
-        help="start from this checkpoint's weights (same network) with a fresh optimiser and schedule",
+        help="start from this checkpoint's (or exported model directory's) weights (same network) with a fresh "
+        "optimiser and schedule",
     )  # fmt: skip
     p.add_argument(
         "--rotation-deg", type=float, default=AugmentConfig.rotation_deg,

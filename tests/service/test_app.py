@@ -18,6 +18,7 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.client import AsyncPoseClient, RetryPolicy, ServiceUnavailableError
+from service.metadata import RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from service.schemas import ModelsResponse, PoseResponse
 from tests.onnx_fixture import build_fixture_model
@@ -234,3 +235,21 @@ def test_bundled_models_serve_their_samples() -> None:
             r = c.post("/pose", files={"image": (path.name, path.read_bytes())}, data={"objects": name, "seed": "0"})
             assert r.status_code == 200, r.text
             PoseResponse.model_validate(r.json())
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_models_with_a_rescale_calibration_get_the_rescaled_pass_unless_disabled(
+    tmp_path: Path, image_png: bytes, enabled: bool
+) -> None:
+    cal = RescaleCalibration(distance_mm=900.0, passes=1, depth_bias=0.02, measured_on="x/val", n_images=40)
+    build_fixture_model(tmp_path, name="calibrated", rescale=cal)
+    build_fixture_model(tmp_path, name="plain")
+    app = create_app(make_settings(tmp_path, rescale=enabled))
+    with TestClient(app) as c:
+        served = registry(app).require_ready() if registry(app).wait_loaded(LOAD_TIMEOUT_S) else {}
+        assert served["calibrated"].estimator.config.rescale is enabled
+        assert served["plain"].estimator.config.rescale is False
+        listed = ModelsResponse.model_validate(c.get("/models").json())
+        assert {m.name: m.metadata.rescale for m in listed.models} == {"calibrated": cal, "plain": None}
+        r = c.post("/pose", files={"image": ("a.png", image_png)}, data={"objects": "calibrated", "seed": "0"})
+        assert r.status_code == 200, r.text

@@ -9,7 +9,14 @@ import torch
 from service.metadata import CameraIntrinsics, ModelMetadata
 from service.model import OnnxModel
 from training.bop import BopDataset
-from training.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from training.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    checkpoint_from_export,
+    load_checkpoint,
+    load_init,
+    save_checkpoint,
+)
 from training.export import CONFIG_FILE, ExportError, export, main, write_samples
 from training.network import PatchHeatmapNet, preset
 from training.train import model_metadata
@@ -102,3 +109,24 @@ def test_export_carries_the_logs_of_every_training_phase(tmp_path: Path) -> None
     assert (out / "train_log.csv").read_text() == "iteration,loss\n3,0.3\n"
     phases = json.loads((out / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]
+
+
+@pytest.mark.slow
+def test_an_exported_model_directory_gives_back_the_checkpoint_it_came_from(tmp_path: Path) -> None:
+    ckpt_path = _checkpoint(tmp_path)
+    out = tmp_path / "models" / "fakebox"
+    assert main(["--checkpoint", str(ckpt_path), "--out", str(out)]) == 0
+    original = load_checkpoint(ckpt_path)
+    back = load_init(out)
+    assert load_init(ckpt_path).iteration == back.iteration == original.iteration
+    assert back.network == original.network
+    assert back.meta == OnnxModel.load(out / "model.onnx").meta
+    assert back.optimizer is None
+    assert set(back.model) == set(original.model)
+    for name, tensor in original.model.items():
+        torch.testing.assert_close(back.model[name], tensor, rtol=0, atol=0)
+    assert Path(back.mesh_path).is_file()
+
+    (out / "model.onnx").write_bytes(b"not onnx")
+    with pytest.raises(CheckpointError, match="not an exported patch model"):
+        checkpoint_from_export(out)

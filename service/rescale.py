@@ -1,0 +1,84 @@
+"""Scale normalisation: re-estimating a pose with the object shown at the network's calibrated distance.
+
+A 32-px patch sees too little of the object to tell its scale well, and the least-squares network
+answers with the *average* of the corner positions it finds plausible: its corner boxes are pulled
+toward the sizes it saw most in training. Measured on the bundled can (200 held-out renders, 540-990 mm),
+the relative error of ``|t_m2c|`` correlates with the true distance at -0.80 (+15 % at 540-650 mm,
+-3 % at 870-1000 mm): a depth error that mostly depends on the object's apparent size.
+
+Rescaling removes the dependence. After a first pose with ``|t| = d``, the image is resized by
+``s = d / distance_mm`` (:func:`zoomed_view`): a pinhole camera ``K`` seeing a resized image is the camera
+``S K`` (:func:`resize_matrix`), so the object now looks as it would at ``|t| / s ~ distance_mm`` and the
+pose solved with ``S K`` is directly the pose in the original camera frame. The network then always
+works at one apparent size, where its remaining bias is one number, ``depth_bias`` (the median relative
+``|t|`` error measured on held-out renders by ``patchpose calibrate``), divided out of the translation
+(:func:`debiased_translation`). Where the first pose was wrong by a factor ``f`` the rescaled pass sees the
+object at ``f`` times ``distance_mm``; a network whose error grows with the apparent-size offset then
+errs less each pass.
+
+Pixel convention: OpenCV's, pixel centres at integer coordinates. ``cv2.resize`` to ``(W', H')`` maps
+``x' = (x + 0.5) W' / W - 0.5`` (and the same in ``y``), which :func:`resize_matrix` writes as a 3x3
+matrix acting on homogeneous pixels, so ``K' = S K``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def resize_matrix(image_wh: tuple[int, int], resized_wh: tuple[int, int]) -> NDArray[np.float64]:
+    """The 3x3 pixel map ``S`` of ``cv2.resize`` from ``image_wh`` to ``resized_wh`` (module docstring)."""
+    (W, H), (W2, H2) = image_wh, resized_wh
+    sx, sy = W2 / W, H2 / H
+    return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+
+
+def zoom_factor(t_m2c: ArrayLike, distance_mm: float, max_zoom: float) -> float:
+    """``s = |t_m2c| / distance_mm`` clipped to ``[1 / max_zoom, max_zoom]`` (``max_zoom >= 1``)."""
+    if distance_mm <= 0 or max_zoom < 1:
+        raise ValueError(f"need distance_mm > 0 and max_zoom >= 1, got {distance_mm}, {max_zoom}")
+    s = float(np.linalg.norm(np.asarray(t_m2c, dtype=np.float64))) / distance_mm
+    return float(np.clip(s, 1.0 / max_zoom, max_zoom))
+
+
+def zoomed_view(
+    image_rgb: NDArray[np.uint8], K: ArrayLike, s: float
+) -> tuple[NDArray[np.uint8], NDArray[np.float64], NDArray[np.float64]]:
+    """The image resized by ``s`` and the camera that sees it.
+
+    Args:
+        image_rgb: ``(H, W, 3)`` uint8.
+        K: ``(3, 3)`` intrinsics of ``image_rgb``.
+        s: scale factor (> 0); ``INTER_AREA`` when shrinking (no aliasing), ``INTER_LINEAR`` when enlarging.
+
+    Returns:
+        ``(image', K', S)``: the ``(round(H s), round(W s), 3)`` image, ``K' = S K`` and the pixel map ``S``
+        (:func:`resize_matrix`) from ``image_rgb``'s pixels to ``image'``'s.
+    """
+    if s <= 0:
+        raise ValueError(f"scale factor must be positive, got {s}")
+    H, W = image_rgb.shape[:2]
+    size = (max(1, round(W * s)), max(1, round(H * s)))
+    interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+    out = np.asarray(cv2.resize(image_rgb, size, interpolation=interp), dtype=np.uint8)
+    S = resize_matrix((W, H), size)
+    return out, S @ np.asarray(K, dtype=np.float64).reshape(3, 3), S
+
+
+def map_points(S: ArrayLike, xy: ArrayLike) -> NDArray[np.float64]:
+    """Pixels ``(N, 2)`` through the affine pixel map ``S`` (3, 3): ``(S @ [x, y, 1])[:2]``.
+
+    ``map_points(np.linalg.inv(S), xy)`` takes pixels of the resized image back to the original's.
+    """
+    M = np.asarray(S, dtype=np.float64).reshape(3, 3)
+    p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return p @ M[:2, :2].T + M[:2, 2]
+
+
+def debiased_translation(t_m2c: ArrayLike, depth_bias: float) -> NDArray[np.float64]:
+    """``t / (1 + depth_bias)``: the translation with the calibrated relative ``|t|`` bias divided out."""
+    if depth_bias <= -1:
+        raise ValueError(f"depth_bias must exceed -1, got {depth_bias}")
+    return np.asarray(t_m2c, dtype=np.float64).reshape(3) / (1.0 + depth_bias)

@@ -1,0 +1,179 @@
+"""Scale normalisation: the resize geometry, and the rescaled estimator with scale-aware oracle networks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from service.estimator import EstimatorConfig, PoseEstimator, Region
+from service.geometry import project, quat_wxyz_to_R, rotation_angle_deg
+from service.grid import HeatmapGrid
+from service.metadata import ModelMetadata, RescaleCalibration
+from service.rescale import debiased_translation, map_points, resize_matrix, zoom_factor, zoomed_view
+from tests.service.test_estimator import MEAN, STD, coordinate_image, linemod_meta
+
+# --- the geometry -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("s", [0.5, 0.8, 1.3, 2.0])
+def test_a_blob_lands_where_the_resize_matrix_maps_its_centre(s: float) -> None:
+    H, W = 480, 640
+    y, x = np.mgrid[0:H, 0:W]
+    centre = np.array([301.3, 207.8])
+    blob = 255.0 * np.exp(-((x - centre[0]) ** 2 + (y - centre[1]) ** 2) / (2 * 6.0**2))
+    image = np.repeat(blob[:, :, None], 3, axis=2).astype(np.uint8)
+    out, _, S = zoomed_view(image, np.eye(3), s)
+    assert out.shape[:2] == (round(H * s), round(W * s))
+    v = out[:, :, 0].astype(np.float64)
+    yy, xx = np.mgrid[0 : out.shape[0], 0 : out.shape[1]]
+    centroid = np.array([(v * xx).sum(), (v * yy).sum()]) / v.sum()
+    np.testing.assert_allclose(centroid, map_points(S, centre)[0], atol=0.05 * max(1.0, s))
+
+
+def test_the_resized_camera_sees_the_resized_image_and_points_map_back() -> None:
+    K = linemod_meta().camera.K()
+    R, t = quat_wxyz_to_R((0.9, 0.1, -0.3, 0.2)), np.array([30.0, -20.0, 700.0])
+    pts = np.random.default_rng(0).uniform(-50, 50, (20, 3))
+    image = np.zeros((480, 640, 3), np.uint8)
+    _, K_view, S = zoomed_view(image, K, 0.7)
+    np.testing.assert_allclose(project(pts, K_view, R, t), map_points(S, project(pts, K, R, t)), atol=1e-9)
+    back = map_points(np.linalg.inv(S), project(pts, K_view, R, t))
+    np.testing.assert_allclose(back, project(pts, K, R, t), atol=1e-9)
+    np.testing.assert_allclose(resize_matrix((640, 480), (640, 480)), np.eye(3))
+
+
+def test_zoom_factor_is_the_distance_ratio_clipped_and_the_bias_divides_out() -> None:
+    assert zoom_factor([0.0, 0.0, 800.0], 1000.0, 2.0) == pytest.approx(0.8)
+    assert zoom_factor([0.0, 0.0, 100.0], 1000.0, 2.0) == pytest.approx(0.5)
+    assert zoom_factor([0.0, 0.0, 9000.0], 1000.0, 2.0) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="max_zoom"):
+        zoom_factor([0.0, 0.0, 800.0], 1000.0, 0.5)
+    np.testing.assert_allclose(debiased_translation([0.0, 0.0, 1050.0], 0.05), [0.0, 0.0, 1000.0])
+    with pytest.raises(ValueError, match="exceed -1"):
+        debiased_translation([0.0, 0.0, 1.0], -1.0)
+
+
+# --- the rescaled estimator ---------------------------------------------------------------------------
+
+DECODE_HALF_SPAN_PX = 14
+"""The oracle reads the zoom from the source coordinates this many pixels left and right of the patch centre."""
+
+
+def decode_pixel(patches: NDArray[np.float32], row: int, col: int) -> NDArray[np.float64]:
+    """Source pixel ``(x, y)`` encoded at ``(row, col)`` of normalised patches of :func:`coordinate_image`."""
+    px = patches[:, :, row, col] * np.asarray(STD, np.float32) + np.asarray(MEAN, np.float32)
+    v = np.rint(px * 255.0).astype(np.int64)
+    return np.stack([v[:, 0] + 256 * (v[:, 2] % 16), v[:, 1] + 256 * (v[:, 2] // 16)], axis=1).astype(np.float64)
+
+
+class ScaleOracle:
+    """A network that reads from each patch which source pixel ``q`` it shows and at what zoom ``s``.
+
+    It puts corner ``j`` at the offset ``k s (p_j - q)`` (``p_j`` the true corner in the source image): with
+    ``beta = 1`` (``k = 1``) it is exact at any zoom; with ``beta < 1`` it has the least-squares network's
+    scale prior: an object that looks as if at ``a = |t| / s`` gets the corner box of one at
+    ``a' = r0^(1 - beta) a^beta`` (``k = a / a'``), exact only at ``a = r0``. ``zooms`` records each call's ``s``.
+    """
+
+    def __init__(self, meta: ModelMetadata, R: NDArray, t: NDArray, beta: float = 1.0, r0_mm: float = 900.0) -> None:
+        self.meta, self.beta, self.r0 = meta, beta, r0_mm
+        self.corners_xy = project(meta.corners_3d(), meta.camera.K(), R, t)
+        self.distance = float(np.linalg.norm(t))
+        self.grid = HeatmapGrid(meta.heatmap_height, meta.heatmap_width, meta.heatmap_scale_px)
+        self.zooms: list[float] = []
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        c = self.meta.patch_size // 2
+        q = decode_pixel(patches, c, c)
+        h = DECODE_HALF_SPAN_PX
+        span = decode_pixel(patches, c, c + h)[:, 0] - decode_pixel(patches, c, c - h)[:, 0]
+        s = float(2 * h / span.mean())  # the mean over patches averages out the uint8 rounding
+        self.zooms.append(s)
+        a = self.distance / s
+        k = a / (self.r0 ** (1 - self.beta) * a**self.beta)
+        off = k * s * (self.corners_xy[None, :, :] - q[:, None, :])
+        n = len(patches)
+        rc = self.grid.offset_to_cell(off.reshape(-1, 2)).reshape(n, 8, 2)
+        sigma = self.meta.sigma_px / self.meta.heatmap_scale_px
+        gr = np.exp(-0.5 * ((np.arange(self.grid.height)[None, None, :] - rc[:, :, 0:1]) / sigma) ** 2)
+        gc = np.exp(-0.5 * ((np.arange(self.grid.width)[None, None, :] - rc[:, :, 1:2]) / sigma) ** 2)
+        return (gr[:, :, :, None] * gc[:, :, None, :] / (2.0 * np.pi * sigma**2)).astype(np.float32)
+
+
+@pytest.fixture
+def pose() -> tuple[NDArray, NDArray]:
+    """A pose whose patches (and their zoomed sources) stay inside one 256-px block of the coordinate image."""
+    return quat_wxyz_to_R((0.8, 0.3, -0.4, 0.33)), np.array([82.0, -159.0, 800.0])
+
+
+def calibrated(meta: ModelMetadata, distance_mm: float, passes: int = 1, depth_bias: float = 0.0) -> ModelMetadata:
+    cal = RescaleCalibration(
+        distance_mm=distance_mm, passes=passes, depth_bias=depth_bias, measured_on="test", n_images=1
+    )
+    return meta.model_copy(update={"rescale": cal})
+
+
+def region_at(meta: ModelMetadata, R: NDArray, t: NDArray) -> Region:
+    cx, cy = project(np.zeros((1, 3)), meta.camera.K(), R, t)[0]
+    s = meta.region_size_px
+    return Region(x=round(cx - s / 2), y=round(cy - s / 2), w=s, h=s)
+
+
+def relative_depth_error(meta: ModelMetadata, oracle: ScaleOracle, t: NDArray, rescale: bool) -> float:
+    R = quat_wxyz_to_R((0.8, 0.3, -0.4, 0.33))
+    est = PoseEstimator(meta, oracle, EstimatorConfig(rescale=rescale))
+    poses, _ = est.estimate(coordinate_image(), region=region_at(meta, R, t), seed=0)
+    assert len(poses) == 1
+    return float(np.linalg.norm(poses[0].t_m2c) / np.linalg.norm(t) - 1.0)
+
+
+def test_rescaling_needs_the_models_calibration() -> None:
+    on = EstimatorConfig(rescale=True)
+    assert on.for_model(linemod_meta()).rescale is False
+    assert on.for_model(calibrated(linemod_meta(), 900.0)) is on
+    assert EstimatorConfig().for_model(calibrated(linemod_meta(), 900.0)).rescale is False
+    with pytest.raises(ValueError, match="calibration"):
+        PoseEstimator(linemod_meta(), ScaleOracle(linemod_meta(), np.eye(3), np.array([0, 0, 800.0])),
+                      EstimatorConfig(rescale=True))  # fmt: skip
+
+
+def test_an_exact_network_keeps_its_pose_through_the_resized_pass(pose: tuple[NDArray, NDArray]) -> None:
+    R, t = pose
+    meta = calibrated(linemod_meta(), distance_mm=900.0)
+    oracle = ScaleOracle(meta, R, t)
+    region = region_at(meta, R, t)
+    poses, _ = PoseEstimator(meta, oracle, EstimatorConfig(rescale=True)).estimate(
+        coordinate_image(), region=region, seed=0
+    )
+    assert len(poses) == 1
+    assert len(oracle.zooms) == 2
+    assert oracle.zooms[0] == pytest.approx(1.0, abs=0.02)
+    assert oracle.zooms[1] == pytest.approx(np.linalg.norm(t) / 900.0, abs=0.01)  # as if at the calibrated distance
+    p = poses[0]
+    assert rotation_angle_deg(p.R_m2c, R) < 1.0
+    assert np.linalg.norm(p.t_m2c - t) < 0.01 * np.linalg.norm(t)
+    assert p.region == region
+    truth = project(meta.corners_3d(), meta.camera.K(), R, t)
+    assert np.abs(p.corners_2d - truth).max() < 1.5  # in the original image's pixels
+
+
+def test_the_calibrated_bias_is_divided_out_of_the_translation(pose: tuple[NDArray, NDArray]) -> None:
+    R, t = pose
+    meta = calibrated(linemod_meta(), distance_mm=900.0, depth_bias=0.05)
+    err = relative_depth_error(meta, ScaleOracle(meta, R, t), t, rescale=True)
+    assert err == pytest.approx(1 / 1.05 - 1, abs=0.01)
+
+
+def test_rescaled_passes_shrink_a_scale_prior_bias(pose: tuple[NDArray, NDArray]) -> None:
+    """With ``beta = 0.5`` and the prior at 900 mm, an object at 820 mm comes out ~5 % too far in one pass;
+    each rescaled pass to 900 mm halves the error in log space (``(1 - beta)^(passes + 1)``)."""
+    R, t = pose
+    single = relative_depth_error(calibrated(linemod_meta(), 900.0), ScaleOracle(linemod_meta(), R, t, 0.5), t, False)
+    errors = [
+        relative_depth_error(calibrated(linemod_meta(), 900.0, passes), ScaleOracle(linemod_meta(), R, t, 0.5), t, True)
+        for passes in (1, 2)
+    ]
+    assert single == pytest.approx(np.sqrt(900 / np.linalg.norm(t)) - 1, abs=0.015)
+    assert abs(errors[0]) < 0.6 * abs(single)
+    assert abs(errors[1]) < 0.6 * abs(errors[0])

@@ -1,0 +1,65 @@
+"""``patchpose calibrate`` on the fixture network and a tiny BOP split: what it measures and what it writes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.estimator import EstimatorConfig, PoseEstimator
+from service.model import MODEL_FILE, OnnxModel
+from tests.onnx_fixture import build_fixture_model
+from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
+from training.calibrate import REPORT_FILE, depth_errors, main
+from training.evaluate import load_models
+
+FAR_MM = 900.0
+
+
+@pytest.fixture
+def model_dir(tmp_path: Path) -> Path:
+    path = build_fixture_model(tmp_path / "models", obj_id=OBJ_ID).parent
+    (path / "config.json").write_text(json.dumps({"train": {"distance_range_mm": [500.0, FAR_MM]}}))
+    return path
+
+
+def test_calibrate_stores_the_median_bias_that_makes_the_rescaled_estimator_unbiased(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    dataset = write_tiny_bop(tmp_path / "bop")
+    assert OnnxModel.load(model_dir / MODEL_FILE).meta.rescale is None
+    assert not load_models(model_dir.parent, [], EstimatorConfig(rescale=True))[0].rescaled  # nothing to rescale by
+
+    argv = ["--model", str(model_dir), "--dataset", str(dataset.root), "--split", "test", "--num-patches", "16"]
+    assert main([*argv, "--no-progress"]) == 0
+
+    model = OnnxModel.load(model_dir / MODEL_FILE)
+    cal = model.meta.rescale
+    assert cal is not None
+    assert (cal.distance_mm, cal.passes, cal.measured_on) == (FAR_MM, 1, "bop/test")
+    report = json.loads((model_dir / REPORT_FILE).read_text())
+    rescaled = report["relative_depth_error"]["rescaled"]
+    assert cal.depth_bias == pytest.approx(rescaled["median"])
+    assert cal.n_images == rescaled["n_poses"] > 0
+    assert report["relative_depth_error"]["single_pass"]["n_poses"] > 0
+
+    est = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True))
+    after = depth_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
+    assert abs(cal.depth_bias) > 0.01  # the template network is biased when shown the box at 900 mm ...
+    assert abs(float(np.median(after.relative))) < 1e-9  # ... and calibrated, it is not (on the same split)
+    assert load_models(model_dir.parent, [], EstimatorConfig(rescale=True))[0].rescaled
+    assert not load_models(model_dir.parent, [], EstimatorConfig(rescale=False))[0].rescaled
+
+
+def test_calibrate_without_a_distance_or_a_model_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    dataset = write_tiny_bop(tmp_path / "bop")
+    bare = build_fixture_model(tmp_path / "models", obj_id=OBJ_ID).parent
+    argv = ["--dataset", str(dataset.root), "--split", "test", "--no-progress"]
+    assert main(["--model", str(bare), *argv]) == 2
+    assert "--distance" in capsys.readouterr().err
+    assert main(["--model", str(tmp_path / "none"), *argv]) == 2
+    assert OnnxModel.load(bare / MODEL_FILE).meta.rescale is None

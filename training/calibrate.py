@@ -1,0 +1,199 @@
+"""``patchpose calibrate``: measure a patch network's depth bias at one apparent distance and store it in its ONNX file.
+
+The rescaled estimator (:mod:`service.rescale`) shows every object at ``distance_mm`` before its final
+pass; there the network's remaining error of ``|t_m2c|`` is, to first order, one relative bias. This
+command runs that estimator (with zero bias) on the ground-truth regions of held-out renders (a
+validation split, never the test split the model is reported on), takes the median over the poses of
+``|t_est| / |t_gt| - 1`` and writes :class:`service.metadata.RescaleCalibration` into the model's
+``metadata_props`` (the rest of the file is unchanged), and the measured numbers, with the single-pass
+estimator's for comparison, to ``rescale.json`` beside it.
+
+The default distance is the far end of the model's training range (``config.json``'s
+``train.distance_range_mm``): the network is least biased on small-looking objects (measured: can, box and
+duck all overestimate ``|t|`` most at the near end), and shrinking an image (``INTER_AREA``) loses less than
+enlarging it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from service.estimator import EstimatorConfig, PoseEstimator
+from service.metadata import ModelMetadata, RescaleCalibration
+from service.model import MODEL_FILE, OnnxModel
+from training.bop import BopDataset
+from training.evaluate import frame_seed, gt_region, is_visible
+from training.export import write_metadata
+
+REPORT_FILE = "rescale.json"
+
+
+class CalibrationError(RuntimeError):
+    """The calibration could not be measured (no model, no distance, no pose)."""
+
+
+@dataclass(frozen=True)
+class DepthErrors:
+    """Relative ``|t|`` errors ``|t_est| / |t_gt| - 1`` of the poses found, and how many regions gave none."""
+
+    relative: tuple[float, ...]
+    failures: int
+
+    def summary(self) -> dict[str, float | int]:
+        r = np.asarray(self.relative)
+        q10, q25, q50, q75, q90 = np.percentile(r, [10, 25, 50, 75, 90])
+        return {
+            "n_poses": len(r),
+            "failures": self.failures,
+            "median": float(q50),
+            "p10": float(q10),
+            "p25": float(q25),
+            "p75": float(q75),
+            "p90": float(q90),
+            "median_abs": float(np.median(np.abs(r))),
+        }
+
+
+def depth_errors(
+    estimator: PoseEstimator, dataset: BopDataset, num_patches: int, seed: int, limit: int | None, progress: bool
+) -> DepthErrors:
+    """The estimator's relative ``|t|`` errors on the ground-truth regions of the split's visible instances."""
+    meta = estimator.meta
+    frames = dataset.frames()[:limit]
+    rel: list[float] = []
+    failures = 0
+    for frame in tqdm(frames, desc=f"calibrate {meta.name}", unit="img", disable=not progress):
+        mine = [inst for inst in frame.instances if inst.obj_id == meta.obj_id and is_visible(inst)]
+        if not mine:
+            continue
+        image = dataset.rgb(frame)
+        for inst in mine:
+            region = gt_region(inst, meta.region_size_px)
+            poses, _ = estimator.estimate(
+                image, frame.K, region=region, num_patches=num_patches, seed=frame_seed(seed, frame)
+            )
+            if not poses:
+                failures += 1
+                continue
+            rel.append(float(np.linalg.norm(poses[0].t_m2c) / np.linalg.norm(inst.t_m2c) - 1.0))
+    return DepthErrors(relative=tuple(rel), failures=failures)
+
+
+def training_far_distance(model_dir: Path) -> float:
+    """The far end of ``train.distance_range_mm`` in ``model_dir/config.json``."""
+    path = model_dir / "config.json"
+    if not path.is_file():
+        raise CalibrationError(f"{path} not found: give --distance")
+    rng = json.loads(path.read_text()).get("train", {}).get("distance_range_mm")
+    if not rng:
+        raise CalibrationError(f"{path} has no train.distance_range_mm: give --distance")
+    return float(rng[1])
+
+
+def with_rescale(meta: ModelMetadata, rescale: RescaleCalibration) -> ModelMetadata:
+    """``meta`` with its ``rescale`` field replaced (validated like a loaded file)."""
+    return ModelMetadata.model_validate({**meta.model_dump(), "rescale": rescale.model_dump()})
+
+
+def calibrate(
+    model_dir: Path,
+    dataset_root: Path,
+    split: str,
+    distance_mm: float | None = None,
+    passes: int = 1,
+    max_zoom: float = 2.0,
+    num_patches: int = 64,
+    seed: int = 0,
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Measure and store the calibration of ``model_dir/model.onnx`` (module docstring); returns the report."""
+    path = model_dir / MODEL_FILE
+    if not path.is_file():
+        raise CalibrationError(f"no {MODEL_FILE} in {model_dir}")
+    model = OnnxModel.load(path)
+    if model.meta.family != "patch-heatmap":
+        raise CalibrationError(f"{path} is a {model.meta.family} model: only patch networks are rescaled")
+    distance = training_far_distance(model_dir) if distance_mm is None else distance_mm
+    dataset = BopDataset(dataset_root, split)
+    measured_on = f"{dataset_root.name}/{split}"
+    zero = RescaleCalibration(
+        distance_mm=distance, passes=passes, depth_bias=0.0, max_zoom=max_zoom, measured_on=measured_on, n_images=1
+    )
+    unbiased = with_rescale(model.meta, zero)
+    single = depth_errors(
+        PoseEstimator(unbiased, model.predict, EstimatorConfig()), dataset, num_patches, seed, limit, progress
+    )
+    rescaled = depth_errors(
+        PoseEstimator(unbiased, model.predict, EstimatorConfig(rescale=True)),
+        dataset,
+        num_patches,
+        seed,
+        limit,
+        progress,
+    )
+    if not rescaled.relative:
+        raise CalibrationError(f"no pose on {measured_on}: nothing to calibrate")
+    rescale = zero.model_copy(
+        update={"depth_bias": float(np.median(rescaled.relative)), "n_images": len(rescaled.relative)}
+    )
+    write_metadata(path, with_rescale(model.meta, rescale))
+    report: dict[str, Any] = {
+        "model": model.meta.name,
+        "rescale": rescale.model_dump(),
+        "relative_depth_error": {"single_pass": single.summary(), "rescaled": rescaled.summary()},
+        "num_patches": num_patches,
+        "seed": seed,
+    }
+    (model_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="patchpose calibrate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", type=Path, required=True, help="model directory (models/NAME)")
+    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset root with held-out renders")
+    p.add_argument("--split", default="val", help="split to measure on (default: val; never the test split)")
+    p.add_argument("--distance", type=float, default=None, help="apparent distance mm (default: far end of training)")
+    p.add_argument("--passes", type=int, default=1, help="rescaled passes after the first pose (default: 1)")
+    p.add_argument("--max-zoom", type=float, default=2.0, help="zoom factor clipped to [1/Z, Z] (default: 2)")
+    p.add_argument("--num-patches", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--limit", type=int, default=None, help="at most N frames")
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(list(argv))
+
+
+def main(argv: list[str]) -> int:
+    args = parse_args(argv)
+    try:
+        report = calibrate(
+            args.model,
+            args.dataset,
+            args.split,
+            args.distance,
+            args.passes,
+            args.max_zoom,
+            args.num_patches,
+            args.seed,
+            args.limit,
+            not args.no_progress,
+        )
+    except CalibrationError as exc:
+        print(f"patchpose calibrate: {exc}", file=sys.stderr)
+        return 2
+    err = report["relative_depth_error"]
+    print(
+        f"{report['model']}: median relative |t| error single pass {err['single_pass']['median']:+.4f}, "
+        f"rescaled {err['rescaled']['median']:+.4f} (stored as depth_bias); wrote {args.model / MODEL_FILE}"
+    )
+    return 0
