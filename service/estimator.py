@@ -30,7 +30,8 @@ by definition, not as an error recovery.
 **Rescaling** (``EstimatorConfig.rescale``, needs the model's ``ModelMetadata.rescale`` calibration): each
 region's first pose is re-estimated ``passes`` times on the image resized so that the object appears at
 the calibrated distance (:mod:`service.rescale`); ``n`` more patches per pass, and the calibrated depth
-bias is divided out of the final translation. Given ``centres`` are the first pass's.
+bias is divided out of the final translation (``PoseResult.rescaled``; where a rescaled pass finds no pose
+the first pose stands, not rescaled). Given ``centres`` are the first pass's.
 
 **Pose score** (``PoseResult.score`` in ``[0, 1]``): the product of the heatmap agreement
 (:class:`PeakScore`) and the pose's rigid consistency with its corners
@@ -142,6 +143,8 @@ class PoseResult:
     score: float
     inliers: int
     region: Region
+    rescaled: bool = False
+    """Whether the pose is the rescaled pass's (:meth:`PoseEstimator.estimate` with ``EstimatorConfig.rescale``)."""
 
     @property
     def quat_wxyz(self) -> NDArray[np.float64]:
@@ -414,35 +417,41 @@ class PoseEstimator:
         rng: np.random.Generator,
         timings: Timings,
     ) -> PoseResult | None:
-        """The calibrated rescaled passes after ``first`` (:mod:`service.rescale`); ``None`` if one's PnP fails.
+        """The calibrated rescaled passes after ``first`` (:mod:`service.rescale`); ``first`` if one's PnP fails.
 
-        Each pass resizes the original image by the last pose's zoom factor, samples ``n`` patches in the
-        region of the model's ``region_size_px`` around that pose's projected origin (clipped to the first
-        region, mapped to the resized image), and solves with the resized camera, which gives the pose in
-        the original camera frame. The final translation has the calibrated bias divided out; ``corners_2d``
-        are mapped back to the original image, ``region`` is the first pass's (the detection's).
+        Each pass resizes the window of the original image around the last pose's projected origin (clipped
+        to the first region) by that pose's zoom factor, samples ``n`` patches in the region of the model's
+        ``region_size_px`` around the origin's image there, and solves with the window's camera, which gives
+        the pose in the original camera frame. The final translation has the calibrated bias divided out; ``corners_2d``
+        are mapped back to the original image, ``region`` is the first pass's (the detection's). When a
+        rescaled pass finds no pose (PnP fails on its corners) the first pass's pose stands, with
+        ``rescaled`` false: the client sees which pass answered.
         """
         cal = self._rescale
         assert cal is not None
         pose, S = first, np.eye(3)
+        r = first.region
+        H, W = image_rgb.shape[:2]
+        lo = (max(r.x, 0), max(r.y, 0))
+        hi = (min(r.x + r.w, W) - 1, min(r.y + r.h, H) - 1)
+        side = self.meta.region_size_px
         for _ in range(cal.passes):
             ti = time.perf_counter()
             zoom = zoom_factor(pose.t_m2c, cal.distance_mm, cal.max_zoom)
-            view, K_view, S = zoomed_view(image_rgb, K, zoom)
-            r = first.region
-            lo, hi = map_points(S, [[r.x, r.y], [r.x + r.w, r.y + r.h]])
-            centre = np.clip(project(np.zeros((1, 3)), K_view, pose.R_m2c, pose.t_m2c)[0], lo, hi)
+            centre = np.clip(project(np.zeros((1, 3)), K, pose.R_m2c, pose.t_m2c)[0], lo, hi)
+            view, K_view, S = zoomed_view(image_rgb, K, zoom, centre, (side + self.meta.patch_size) // 2)
             timings.infer_ms += (time.perf_counter() - ti) * 1e3
-            reg = square_region(centre, self.meta.region_size_px)
+            reg = square_region(map_points(S, centre)[0], side)
             found = self._pose_in_region(view, K_view, reg, n, rng, timings)
             if found is None:
-                return None
+                return first
             pose = found
         return dataclasses.replace(
             pose,
             t_m2c=debiased_translation(pose.t_m2c, cal.depth_bias),
             corners_2d=map_points(np.linalg.inv(S), pose.corners_2d),
             region=first.region,
+            rescaled=True,
         )
 
     def _checked_heatmaps(self, image_rgb: NDArray[np.uint8], centres: NDArray[np.int64]) -> NDArray[np.float32]:

@@ -6,15 +6,16 @@ toward the sizes it saw most in training. Measured on the bundled can (200 held-
 the relative error of ``|t_m2c|`` correlates with the true distance at -0.80 (+15 % at 540-650 mm,
 -3 % at 870-1000 mm): a depth error that mostly depends on the object's apparent size.
 
-Rescaling removes the dependence. After a first pose with ``|t| = d``, the image is resized by
-``s = d / distance_mm`` (:func:`zoomed_view`): a pinhole camera ``K`` seeing a resized image is the camera
-``S K`` (:func:`resize_matrix`), so the object now looks as it would at ``|t| / s ~ distance_mm`` and the
-pose solved with ``S K`` is directly the pose in the original camera frame. The network then always
-works at one apparent size, where its remaining bias is one number, ``depth_bias`` (the median relative
-``|t|`` error measured on held-out renders by ``patchpose calibrate``), divided out of the translation
-(:func:`debiased_translation`). Where the first pose was wrong by a factor ``f`` the rescaled pass sees the
-object at ``f`` times ``distance_mm``; a network whose error grows with the apparent-size offset then
-errs less each pass.
+Rescaling removes the dependence. After a first pose with ``|t| = d``, the window of the image around the
+object is resized by ``s = d / distance_mm`` (:func:`zoomed_view`): a pinhole camera ``K`` seeing a cropped
+and resized image is the camera ``S K`` (``S``: the crop's translation, then :func:`resize_matrix`), so the
+object now looks as it would at ``|t| / s ~ distance_mm`` and the pose solved with ``S K`` is directly the
+pose in the original camera frame. The network then works at one apparent size, where its remaining bias
+is one number, ``depth_bias`` (the median relative ``|t|`` error measured on held-out renders by
+``patchpose calibrate``), divided out of the translation (:func:`debiased_translation`). Where the first
+pose was wrong by a factor ``f`` the rescaled pass sees the object at ``f`` times ``distance_mm``: close to
+the size it was calibrated at, not at the size of the first pass. One pass is what the bundled models are
+calibrated for; a second one measured worse (``docs/benchmark.md``).
 
 Pixel convention: OpenCV's, pixel centres at integer coordinates. ``cv2.resize`` to ``(W', H')`` maps
 ``x' = (x + 0.5) W' / W - 0.5`` (and the same in ``y``), which :func:`resize_matrix` writes as a 3x3
@@ -22,6 +23,8 @@ matrix acting on homogeneous pixels, so ``K' = S K``.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -44,27 +47,39 @@ def zoom_factor(t_m2c: ArrayLike, distance_mm: float, max_zoom: float) -> float:
 
 
 def zoomed_view(
-    image_rgb: NDArray[np.uint8], K: ArrayLike, s: float
+    image_rgb: NDArray[np.uint8], K: ArrayLike, s: float, centre_xy: ArrayLike, half_px: int
 ) -> tuple[NDArray[np.uint8], NDArray[np.float64], NDArray[np.float64]]:
-    """The image resized by ``s`` and the camera that sees it.
+    """The window of the image resized by ``s`` that holds ``half_px`` resized pixels around ``centre_xy``.
+
+    Only that part of the image is resized (a crop of the original, ``cv2.resize``), so the cost and the memory
+    do not grow with the frame or the zoom.
 
     Args:
         image_rgb: ``(H, W, 3)`` uint8.
         K: ``(3, 3)`` intrinsics of ``image_rgb``.
         s: scale factor (> 0); ``INTER_AREA`` when shrinking (no aliasing), ``INTER_LINEAR`` when enlarging.
+        centre_xy: ``(x, y)`` px of ``image_rgb`` the window is centred on.
+        half_px: half the window's side, in resized pixels (the window is clipped to the resized image).
 
     Returns:
-        ``(image', K', S)``: the ``(round(H s), round(W s), 3)`` image, ``K' = S K`` and the pixel map ``S``
-        (:func:`resize_matrix`) from ``image_rgb``'s pixels to ``image'``'s.
+        ``(view, K', S)``: the window, ``K' = S K`` the camera that sees it and ``S`` the pixel map
+        (3, 3) from ``image_rgb``'s pixels to the window's.
     """
-    if s <= 0:
-        raise ValueError(f"scale factor must be positive, got {s}")
+    if s <= 0 or half_px <= 0:
+        raise ValueError(f"need a positive scale factor and window, got {s}, {half_px}")
     H, W = image_rgb.shape[:2]
-    size = (max(1, round(W * s)), max(1, round(H * s)))
+    cx, cy = np.asarray(centre_xy, dtype=np.float64).reshape(2)
+    reach = (half_px + 2) / s  # original pixels, with a margin for the interpolation's support
+    x0, x1 = max(0, math.floor(cx - reach)), min(W, math.ceil(cx + reach))
+    y0, y1 = max(0, math.floor(cy - reach)), min(H, math.ceil(cy + reach))
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"the window around ({cx:.1f}, {cy:.1f}) lies outside the {W}x{H} image")
+    crop = image_rgb[y0:y1, x0:x1]
+    size = (max(1, round((x1 - x0) * s)), max(1, round((y1 - y0) * s)))
     interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
-    out = np.asarray(cv2.resize(image_rgb, size, interpolation=interp), dtype=np.uint8)
-    S = resize_matrix((W, H), size)
-    return out, S @ np.asarray(K, dtype=np.float64).reshape(3, 3), S
+    view = np.asarray(cv2.resize(crop, size, interpolation=interp), dtype=np.uint8)
+    S = resize_matrix((x1 - x0, y1 - y0), size) @ np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    return view, S @ np.asarray(K, dtype=np.float64).reshape(3, 3), S
 
 
 def map_points(S: ArrayLike, xy: ArrayLike) -> NDArray[np.float64]:

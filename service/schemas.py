@@ -98,6 +98,11 @@ class PoseInstance(BaseModel):
     corners_2d: Corners2D = Field(description=f"the 8 box corners found in the image, px; order: {CORNER_ORDER}")
     region: Region = Field(description="the image region the patches were sampled in")
     inliers: int = Field(ge=0, le=8, description="PnP RANSAC inliers among the 8 corners")
+    rescaled: bool = Field(
+        default=False,
+        description="whether the pose is the rescaled pass's (re-estimated with the object resized to the model's "
+        "calibrated distance, PATCHPOSE_RESCALE); false: the single pass, or the rescaled pass found no pose",
+    )
 
 
 class PoseResponse(BaseModel):

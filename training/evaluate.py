@@ -722,6 +722,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "symmetric": m.symmetric,
             "metric_3d": "ADI" if m.symmetric else "ADD",
             "rescale": m.meta.rescale.model_dump() if m.rescaled and m.meta.rescale is not None else None,
+            "rescaled_poses": sum(r.pose is not None and r.pose.rescaled for r in mine),
             "summary": summarise(mine),
             "by_occlusion": breakdown(mine),
             "calibration": calibration(mine),

@@ -113,6 +113,7 @@ def pose_instance(name: str, pose: est.PoseResult) -> schemas.PoseInstance:
         corners_2d=np.asarray(pose.corners_2d, dtype=np.float64).tolist(),
         region=region_schema(pose.region),
         inliers=int(pose.inliers),
+        rescaled=pose.rescaled,
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from numpy.typing import NDArray
@@ -10,6 +12,7 @@ from service.estimator import EstimatorConfig, PoseEstimator, Region
 from service.geometry import project, quat_wxyz_to_R, rotation_angle_deg
 from service.grid import HeatmapGrid
 from service.metadata import ModelMetadata, RescaleCalibration
+from service.pnp import PnPConfig
 from service.rescale import debiased_translation, map_points, resize_matrix, zoom_factor, zoomed_view
 from tests.service.test_estimator import MEAN, STD, coordinate_image, linemod_meta
 
@@ -17,26 +20,36 @@ from tests.service.test_estimator import MEAN, STD, coordinate_image, linemod_me
 
 
 @pytest.mark.parametrize("s", [0.5, 0.8, 1.3, 2.0])
-def test_a_blob_lands_where_the_resize_matrix_maps_its_centre(s: float) -> None:
+def test_a_blob_lands_where_the_view_matrix_maps_its_centre(s: float) -> None:
     H, W = 480, 640
     y, x = np.mgrid[0:H, 0:W]
     centre = np.array([301.3, 207.8])
     blob = 255.0 * np.exp(-((x - centre[0]) ** 2 + (y - centre[1]) ** 2) / (2 * 6.0**2))
     image = np.repeat(blob[:, :, None], 3, axis=2).astype(np.uint8)
-    out, _, S = zoomed_view(image, np.eye(3), s)
-    assert out.shape[:2] == (round(H * s), round(W * s))
+    out, _, S = zoomed_view(image, np.eye(3), s, (290.0, 215.0), half_px=60)
+    assert abs(out.shape[0] - 124) <= 2 * max(1.0, s)  # the window only: 2 * (60 + 2) resized pixels
+    assert abs(out.shape[1] - 124) <= 2 * max(1.0, s)
     v = out[:, :, 0].astype(np.float64)
     yy, xx = np.mgrid[0 : out.shape[0], 0 : out.shape[1]]
     centroid = np.array([(v * xx).sum(), (v * yy).sum()]) / v.sum()
     np.testing.assert_allclose(centroid, map_points(S, centre)[0], atol=0.05 * max(1.0, s))
 
 
-def test_the_resized_camera_sees_the_resized_image_and_points_map_back() -> None:
+def test_the_view_is_clipped_to_the_image_and_must_overlap_it() -> None:
+    image = np.zeros((100, 200, 3), np.uint8)
+    out, _, S = zoomed_view(image, np.eye(3), 2.0, (5.0, 5.0), half_px=40)
+    np.testing.assert_allclose(map_points(S, [[0.0, 0.0]]), [[0.5, 0.5]])  # the image's corner is the view's
+    assert out.shape[:2] == (2 * 26, 2 * 26)  # original pixels 0..25: centre 5 + (40 + 2) / 2
+    with pytest.raises(ValueError, match="outside"):
+        zoomed_view(image, np.eye(3), 1.0, (-500.0, 5.0), half_px=40)
+
+
+def test_the_views_camera_sees_the_view_and_points_map_back() -> None:
     K = linemod_meta().camera.K()
     R, t = quat_wxyz_to_R((0.9, 0.1, -0.3, 0.2)), np.array([30.0, -20.0, 700.0])
     pts = np.random.default_rng(0).uniform(-50, 50, (20, 3))
     image = np.zeros((480, 640, 3), np.uint8)
-    _, K_view, S = zoomed_view(image, K, 0.7)
+    _, K_view, S = zoomed_view(image, K, 0.7, (350.0, 220.0), half_px=80)
     np.testing.assert_allclose(project(pts, K_view, R, t), map_points(S, project(pts, K, R, t)), atol=1e-9)
     back = map_points(np.linalg.inv(S), project(pts, K_view, R, t))
     np.testing.assert_allclose(back, project(pts, K, R, t), atol=1e-9)
@@ -151,6 +164,7 @@ def test_an_exact_network_keeps_its_pose_through_the_resized_pass(pose: tuple[ND
     assert oracle.zooms[0] == pytest.approx(1.0, abs=0.02)
     assert oracle.zooms[1] == pytest.approx(np.linalg.norm(t) / 900.0, abs=0.01)  # as if at the calibrated distance
     p = poses[0]
+    assert p.rescaled
     assert rotation_angle_deg(p.R_m2c, R) < 1.0
     assert np.linalg.norm(p.t_m2c - t) < 0.01 * np.linalg.norm(t)
     assert p.region == region
@@ -177,3 +191,28 @@ def test_rescaled_passes_shrink_a_scale_prior_bias(pose: tuple[NDArray, NDArray]
     assert single == pytest.approx(np.sqrt(900 / np.linalg.norm(t)) - 1, abs=0.015)
     assert abs(errors[0]) < 0.6 * abs(single)
     assert abs(errors[1]) < 0.6 * abs(errors[0])
+
+
+def test_when_the_rescaled_pass_finds_no_pose_the_first_pose_stands(pose: tuple[NDArray, NDArray]) -> None:
+    R, t = pose
+    meta = calibrated(linemod_meta(), distance_mm=900.0)
+    oracle = ScaleOracle(meta, R, t)
+    calls: list[int] = []
+
+    scattered = ScaleOracle(meta, R, t)
+    scattered.corners_xy = scattered.corners_xy + np.random.default_rng(1).uniform(-60, 60, (8, 2))  # not a box
+
+    def lost_second_time(patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        calls.append(len(patches))
+        return oracle(patches) if len(calls) == 1 else scattered(patches)
+
+    region = region_at(meta, R, t)
+    strict = EstimatorConfig(pnp=PnPConfig(min_inliers=8))  # a rigid box must explain every corner
+    poses, _ = PoseEstimator(meta, lost_second_time, replace(strict, rescale=True)).estimate(
+        coordinate_image(), region=region, seed=0
+    )
+    single, _ = PoseEstimator(meta, oracle, strict).estimate(coordinate_image(), region=region, seed=0)
+    assert len(calls) == 2
+    assert len(poses) == 1
+    assert not poses[0].rescaled
+    np.testing.assert_allclose(poses[0].t_m2c, single[0].t_m2c)
