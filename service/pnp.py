@@ -59,6 +59,9 @@ class PnPConfig:
         iterations: maximum RANSAC iterations.
         min_inliers: fewest inliers accepted (of the 8 corners).
         min_depth_mm: every box corner must lie further than this in front of the camera.
+        min_extent_px: the inliers' image points must spread over more than this (the larger side of their
+            bounding box): points (nearly) at one pixel are "solved" by any pose that puts the object far enough
+            away, which is no answer.
     """
 
     reprojection_error_px: float = 8.0
@@ -66,6 +69,7 @@ class PnPConfig:
     iterations: int = 200
     min_inliers: int = 5
     min_depth_mm: float = 1.0
+    min_extent_px: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -155,7 +159,7 @@ def refined_ransac_pose(
     Checks OpenCV's success flag and outputs (:class:`NoSolutionError`), the consensus size
     (:class:`TooFewInliersError`: fewer than ``config.min_inliers`` inliers, or, with ``point_ids`` ``(N,)``,
     inliers covering fewer distinct model points, for correspondence sets with several image points per
-    model point), refines with ``cv2.solvePnPRefineLM`` on the inliers and validates the pose
+    model point), the inliers' image spread (:class:`InvalidPoseError` within ``config.min_extent_px``), refines with ``cv2.solvePnPRefineLM`` on the inliers and validates the pose
     (:class:`InvalidPoseError`: non-finite, or a point of ``obj`` at depth ``<= config.min_depth_mm``).
     """
     ok, rvec, tvec, inl = ransac
@@ -168,6 +172,9 @@ def refined_ransac_pose(
         raise TooFewInliersError(
             f"the {len(idx)} inliers cover {len(covered)} distinct model points, at least {config.min_inliers} needed"
         )
+    extent = float(np.ptp(img[idx], axis=0).max())
+    if extent <= config.min_extent_px:
+        raise InvalidPoseError(f"the inliers' image points spread over {extent:.2f} px only: a degenerate set")
     rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], K, None, rvec, tvec)
     rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
