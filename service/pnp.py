@@ -159,7 +159,8 @@ def refined_ransac_pose(
     Checks OpenCV's success flag and outputs (:class:`NoSolutionError`), the consensus size
     (:class:`TooFewInliersError`: fewer than ``config.min_inliers`` inliers, or, with ``point_ids`` ``(N,)``,
     inliers covering fewer distinct model points, for correspondence sets with several image points per
-    model point), the inliers' image spread (:class:`InvalidPoseError` within ``config.min_extent_px``), refines with ``cv2.solvePnPRefineLM`` on the inliers and validates the pose
+    model point), the inliers' image spread (:class:`InvalidPoseError` within ``config.min_extent_px``),
+    refines with ``cv2.solvePnPRefineLM`` on the inliers and validates the pose
     (:class:`InvalidPoseError`: non-finite, or a point of ``obj`` at depth ``<= config.min_depth_mm``).
     """
     ok, rvec, tvec, inl = ransac

@@ -105,6 +105,6 @@ def test_corners_collapsed_to_one_point_are_no_pose() -> None:
     one_point = np.tile([[320.0, 240.0]], (8, 1)) + np.random.default_rng(7).uniform(-0.5, 0.5, (8, 2))
     with pytest.raises(InvalidPoseError, match="degenerate"):
         solve_pnp(CORNERS, one_point, K)
-    R, t = random_poses(1, 8)[0]
+    R, _ = random_poses(1, 8)[0]
     far = np.array([0.0, 0.0, 40_000.0])  # a real, tiny projection (~2.5 px) is still a pose with a lower bound 0
     assert solve_pnp(CORNERS, project(CORNERS, K, R, far), K, PnPConfig(min_extent_px=0.0)).t_m2c[2] > 0
