@@ -81,7 +81,7 @@ from service.heatmaps import (
     peak_mass,
 )
 from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_maxima, pose_from_hypotheses
-from service.metadata import ModelMetadata
+from service.metadata import ModelMetadata, RescaleCalibration
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig, PnPError, solve_pnp
 from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
@@ -373,7 +373,7 @@ class PoseEstimator:
         for reg in regions:
             pose = self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given)
             if pose is not None and self._rescale is not None:
-                pose = self._rescaled(image_rgb, Km, pose, n, rng, timings)
+                pose = self._rescaled(self._rescale, image_rgb, Km, pose, n, rng, timings)
             if pose is not None:
                 results.append(pose)
         return results, timings
@@ -410,6 +410,7 @@ class PoseEstimator:
 
     def _rescaled(
         self,
+        cal: RescaleCalibration,
         image_rgb: NDArray[np.uint8],
         K: NDArray[np.float64],
         first: PoseResult,
@@ -417,7 +418,7 @@ class PoseEstimator:
         rng: np.random.Generator,
         timings: Timings,
     ) -> PoseResult | None:
-        """The calibrated rescaled passes after ``first`` (:mod:`service.rescale`); ``first`` if one's PnP fails.
+        """The rescaled passes of ``cal`` after ``first`` (:mod:`service.rescale`); ``first`` if one's PnP fails.
 
         Each pass resizes the window of the original image around the last pose's projected origin (clipped
         to the first region) by that pose's zoom factor, samples ``n`` patches in the region of the model's
@@ -427,8 +428,6 @@ class PoseEstimator:
         rescaled pass finds no pose (PnP fails on its corners) the first pass's pose stands, with
         ``rescaled`` false: the client sees which pass answered.
         """
-        cal = self._rescale
-        assert cal is not None
         pose, S = first, np.eye(3)
         r = first.region
         H, W = image_rgb.shape[:2]
