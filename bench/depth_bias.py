@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from training.bop import BopDataset
 from training.evaluate import RESULTS_FILE
+from training.metrics import relative_depth_error
 
 BIN_EDGES_MM = (0.0, 650.0, 760.0, 870.0, 1e9)
 
@@ -65,7 +66,7 @@ def depth_errors(results_csv: Path, dataset: BopDataset) -> DepthErrors:
                 continue
             t = np.array([float(v) for v in row["t"].split()])
             dist.append(float(np.linalg.norm(t_gt)))
-            rel.append(float(np.linalg.norm(t) / np.linalg.norm(t_gt) - 1.0))
+            rel.append(relative_depth_error(t, t_gt))
     if not rel:
         raise ValueError(f"{results_csv}: no pose matches the ground truth of {dataset.root}")
     return DepthErrors(np.asarray(dist), np.asarray(rel))

@@ -417,7 +417,7 @@ class PoseEstimator:
         n: int,
         rng: np.random.Generator,
         timings: Timings,
-    ) -> PoseResult | None:
+    ) -> PoseResult:
         """The rescaled passes of ``cal`` after ``first`` (:mod:`service.rescale`); ``first`` if one's PnP fails.
 
         Each pass resizes the window of the original image around the last pose's projected origin (clipped

@@ -9,9 +9,9 @@ validation split, never the test split the model is reported on), takes the medi
 estimator's for comparison, to ``rescale.json`` beside it.
 
 The default distance is the far end of the model's training range (``config.json``'s
-``train.distance_range_mm``): the network is least biased on small-looking objects (measured: can, box and
-duck all overestimate ``|t|`` most at the near end), and shrinking an image (``INTER_AREA``) loses less than
-enlarging it.
+``train.distance_range_mm``): the bundled models overestimate ``|t|`` most at the near end (can, box and duck
+measured), and at the far end the pass mostly shrinks images (``INTER_AREA``) rather than enlarging them. The
+choice is not tuned: apart from a prototype on the can, other distances were not measured.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from service.metadata import ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
 from training.evaluate import frame_seed, gt_region, is_visible
-from training.export import write_metadata
+from training.export import CONFIG_FILE, write_metadata
+from training.metrics import relative_depth_error
 
 REPORT_FILE = "rescale.json"
 
@@ -84,13 +85,13 @@ def depth_errors(
             if not poses:
                 failures += 1
                 continue
-            rel.append(float(np.linalg.norm(poses[0].t_m2c) / np.linalg.norm(inst.t_m2c) - 1.0))
+            rel.append(relative_depth_error(poses[0].t_m2c, inst.t_m2c))
     return DepthErrors(relative=tuple(rel), failures=failures)
 
 
 def training_far_distance(model_dir: Path) -> float:
     """The far end of ``train.distance_range_mm`` in ``model_dir/config.json``."""
-    path = model_dir / "config.json"
+    path = model_dir / CONFIG_FILE
     if not path.is_file():
         raise CalibrationError(f"{path} not found: give --distance")
     rng = json.loads(path.read_text()).get("train", {}).get("distance_range_mm")

@@ -819,9 +819,7 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
     if model.meta.family == "patch-heatmap":
         own_config = config.for_model(model.meta)
         own = PoseEstimator(model.meta, model.predict, own_config)
-        if detector is None:
-            return EvalModel(meta=model.meta, estimator=own, rescaled=own_config.rescale)
-        estimator = DetectedBy(own, detector, config.max_instances)
+        estimator: Estimator = own if detector is None else DetectedBy(own, detector, config.max_instances)
         return EvalModel(meta=model.meta, estimator=estimator, rescaled=own_config.rescale)
     holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))

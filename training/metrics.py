@@ -70,6 +70,17 @@ def proj_2d_error(
     return float(np.linalg.norm(uv_est - uv_gt, axis=1).mean())
 
 
+def relative_depth_error(t_est: ArrayLike, t_gt: ArrayLike) -> float:
+    """``|t_est| / |t_gt| - 1``: the relative error of the object's distance from the camera (``t`` in mm).
+
+    The bias :mod:`service.rescale` calibrates (``service.rescale.debiased_translation`` divides
+    ``t`` by one plus it).
+    """
+    return float(
+        np.linalg.norm(np.asarray(t_est, dtype=np.float64)) / np.linalg.norm(np.asarray(t_gt, dtype=np.float64)) - 1.0
+    )
+
+
 def closest_symmetric_pose(
     R_est: ArrayLike,
     t_est: ArrayLike,

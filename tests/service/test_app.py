@@ -246,7 +246,8 @@ def test_models_with_a_rescale_calibration_get_the_rescaled_pass_unless_disabled
     build_fixture_model(tmp_path, name="plain")
     app = create_app(make_settings(tmp_path, rescale=enabled))
     with TestClient(app) as c:
-        served = registry(app).require_ready() if registry(app).wait_loaded(LOAD_TIMEOUT_S) else {}
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        served = registry(app).require_ready()
         assert served["calibrated"].estimator.config.rescale is enabled
         assert served["plain"].estimator.config.rescale is False
         listed = ModelsResponse.model_validate(c.get("/models").json())

@@ -179,3 +179,9 @@ def test_symmetric_2d_error_ignores_rotation_about_the_axis() -> None:
     R2, t2 = compose_pose(R, t, T)
     assert metrics.proj_2d_error_sym(R2, t2, R, t, pts, K, sym.transforms(72)) < 1e-6
     assert metrics.proj_2d_error_sym(R2, t2, R, t, pts, K, ObjectSymmetry.none().transforms()) > 5.0
+
+
+def test_relative_depth_error_is_the_distance_ratio_minus_one() -> None:
+    assert metrics.relative_depth_error([0.0, 0.0, 800.0], [0.0, 0.0, 800.0]) == 0.0
+    assert metrics.relative_depth_error([0.0, 0.0, 880.0], [0.0, 0.0, 800.0]) == pytest.approx(0.1)
+    assert metrics.relative_depth_error([30.0, 40.0, 0.0], [0.0, 0.0, 100.0]) == pytest.approx(-0.5)  # |t| = 50
