@@ -391,6 +391,8 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
         overrides["fc_sizes"] = tuple(args.fc_sizes)
     if args.conv_channels is not None:
         overrides["conv_channels"] = tuple(args.conv_channels)
+    if args.patch_size is not None:
+        overrides["patch_size"] = args.patch_size
     net_cfg = preset(args.preset, **overrides)
     symmetry = object_symmetry(info)
     sampling = SamplingConfig(
@@ -459,6 +461,10 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument(
         "--conv-channels", type=int, nargs="+", default=None, metavar="C", help="override the preset's encoder widths"
     )
+    p.add_argument(
+        "--patch-size", type=int, default=None, metavar="PX",
+        help="override the preset's patch side (px, a multiple of 2^len(conv channels))",
+    )  # fmt: skip
     p.add_argument(
         "--output", choices=("linear", "softmax"), default=None,
         help="override the preset's output: linear + least squares (paper) or softmax + cross-entropy",

@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.model import OnnxModel
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
+from training.export import export
 from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main
 
 from .fake_bop import OBJ_ID, write_fake_bop
@@ -68,3 +70,19 @@ def test_init_starts_a_wider_network_from_a_trained_one(tmp_path: Path) -> None:
     # another architecture (here the output layer) or a narrower one is refused, never silently reinitialised
     assert main([*wide_args, "--output", "softmax", "--out", str(tmp_path / "other")]) == 2
     assert main([*wide_args, "--fc-sizes", "128", "256", "--out", str(tmp_path / "narrower")]) == 2
+
+
+@pytest.mark.slow
+def test_patch_size_is_configuration_from_training_to_the_exported_model(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=4, n_test=2)
+    out = tmp_path / "p16"
+    assert main([*_args(root, out, 2), "--patch-size", "16"]) == 0
+    ckpt = load_checkpoint(out / CHECKPOINT_FILE)
+    assert ckpt.network.patch_size == 16
+    model = OnnxModel.load(export(out / CHECKPOINT_FILE, tmp_path / "models" / "p16"))
+    assert model.meta.patch_size == 16
+    heatmaps = model.predict(np.zeros((3, 3, 16, 16), dtype=np.float32))
+    assert heatmaps.shape == (3, 8, model.meta.heatmap_height, model.meta.heatmap_width)
+    # a side the encoder cannot pool down evenly is refused before anything is trained
+    with pytest.raises(ValueError, match="not divisible"):
+        main([*_args(root, tmp_path / "p20", 2), "--patch-size", "20"])
