@@ -6,7 +6,8 @@ at 40-60 % (the benchmark issue's target: at least 0.8)::
 
     python bench/suite_table.py runs/suite_preview_v3 --objects box duck can
 
-With several roots (one per method, ``--labels`` naming them) the tables get a method column, a last table
+With several roots (one per method, ``--labels`` naming them) the tables get a method column, a summary per
+metric pools the occluder kinds (unoccluded, all occluded bins, 40-60 % and the fraction kept), a last table
 says on which occluded cells the first method beats every other on both metrics, and ``--plot PNG`` draws
 each metric against the occlusion bin, a panel per object, a line per method and occluder kind::
 
@@ -73,6 +74,36 @@ def comparison_table(
                 rates = {b: rate(root, obj, kind, b, metric) for b in bins}
                 cells = " | ".join(_fmt(v) for v in rates.values())
                 lines.append(f"| {obj} | {kind} | {label} | {cells} | {_fmt(retained(rates))} |")
+    return "\n".join(lines) + "\n"
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return sum(known) / len(known) if known else None
+
+
+def summary_table(
+    roots: Mapping[str, Path], objects: Sequence[str], kinds: Sequence[str], bins: Sequence[str], metric: str
+) -> str:
+    """Per object and method, ``metric`` pooled over the occluder kinds: unoccluded, every occluded bin, 40-60 %.
+
+    Every cell of the suite holds the same number of images, so the mean of the cells' rates is the pooled rate;
+    "kept" is the pooled 40-60 % rate over the pooled unoccluded one.
+    """
+    occluded = [b for b in bins if b != "0"]
+    lines = [
+        "| object | method | unoccluded | occluded (" + ", ".join(f"{b} %" for b in occluded) + ") | 40-60 % | kept |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for obj in objects:
+        for label, root in roots.items():
+            pooled = {
+                "0": _mean([rate(root, obj, k, "0", metric) for k in kinds]),
+                RETAINED_BIN: _mean([rate(root, obj, k, RETAINED_BIN, metric) for k in kinds]),
+            }
+            occ = _mean([rate(root, obj, k, b, metric) for k in kinds for b in occluded])
+            cells = [pooled["0"], occ, pooled[RETAINED_BIN], retained(pooled)]
+            lines.append(f"| {obj} | {label} | " + " | ".join(_fmt(v) for v in cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -169,6 +200,9 @@ def main(argv: Sequence[str]) -> int:
             )
             print(f"{title}\n\n{body}")
         if len(roots) > 1:
+            for metric, title in METRICS.items():
+                pooled = summary_table(roots, args.objects, args.kinds, args.bins, metric)
+                print(f"{title}, pooled over the occluder kinds\n\n{pooled}")
             print(wins_table(roots, args.objects, args.kinds, args.bins))
             if args.plot is not None:
                 print(f"wrote {plot(roots, args.objects, args.kinds, args.bins, args.plot)}")

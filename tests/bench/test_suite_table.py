@@ -57,3 +57,17 @@ def test_several_methods_get_a_method_column_a_wins_table_and_a_plot(
     assert "| box | objects | base | 0.80 | 0.50 | 0.40 | 0.50 |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         bench.main([*argv[:3], "--labels", "ours", "--objects", "box"])
+
+
+def test_summary_pools_the_occluder_kinds_and_the_occluded_bins(tmp_path: Path) -> None:
+    bench = load_script("suite_table")
+    root = tmp_path / "ours"
+    for kind, (r0, r20, r40) in {"shapes": (0.8, 0.6, 0.2), "objects": (0.6, None, 0.4)}.items():
+        write(root, "can", kind, "0", r0, 0.1)
+        write(root, "can", kind, "20-40", r20, 0.1)
+        write(root, "can", kind, "40-60", r40, 0.1)
+    out = bench.summary_table({"ours": root}, ["can"], ["shapes", "objects"], ["0", "20-40", "40-60"], "proj_2d_5px")
+    lines = out.splitlines()
+    assert lines[0] == "| object | method | unoccluded | occluded (20-40 %, 40-60 %) | 40-60 % | kept |"
+    # unoccluded (0.8 + 0.6) / 2; occluded over the three known cells (0.6 + 0.2 + 0.4) / 3; kept 0.3 / 0.7
+    assert lines[2] == "| can | ours | 0.70 | 0.40 | 0.30 | 0.43 |"
