@@ -1,0 +1,139 @@
+"""Where a model's 2D error comes from: its corner peaks split into a shift, a scale and a residual.
+
+On the ground-truth regions of held-out renders, the 8 corner points a pose was solved with (the heatmap peaks,
+``PoseResult.corners_2d``) are compared with the true projected corners ``x_i``. The least-squares fit
+``p_i ~ c + d + s (x_i - c)`` (``c`` the true corners' centroid) splits each image's peak errors into
+
+- a **shift** ``d`` (px): the whole box displaced,
+- a **scale** ``s - 1``: the box too big or too small about its centre (what a depth error looks like; the
+  rescaled pass, ``service/rescale.py``, targets its bias),
+- a **residual** (px, mean over the corners): what no shift and scale explain, the box's shape wrong,
+
+and prints their quartiles beside the pose's 2D reprojection error, with and without the rescaled pass::
+
+    python bench/corner_errors.py --dataset data/box_test --split test --models models --objects box --limit 60
+
+A model whose scale term dominates needs a better scale (rescaling, calibration); one whose residual dominates
+needs more precise heatmaps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from service.estimator import EstimatorConfig, PoseEstimator
+from service.geometry import project
+from service.model import MODEL_FILE, OnnxModel
+from training.bop import BopDataset
+from training.evaluate import frame_seed, gt_region, is_visible, model_points
+from training.metrics import proj_2d_error
+
+QUANTILES = (25, 50, 75)
+
+
+@dataclass(frozen=True)
+class CornerFit:
+    """One image's corner errors: ``shift`` (2,) px, relative ``scale`` error, mean ``residual`` px."""
+
+    shift: NDArray[np.float64]
+    scale: float
+    residual: float
+
+
+def similarity_fit(corners_est: ArrayLike, corners_gt: ArrayLike) -> CornerFit:
+    """Least-squares ``corners_est ~ c + shift + (1 + scale) (corners_gt - c)``, ``c`` the centroid of ``corners_gt``.
+
+    Args:
+        corners_est: (N, 2) px, the estimated corner points.
+        corners_gt: (N, 2) px, the true projected corners (not all at one point).
+    """
+    est = np.asarray(corners_est, dtype=np.float64)
+    gt = np.asarray(corners_gt, dtype=np.float64)
+    c = gt.mean(axis=0)
+    g = gt - c
+    e = est - c
+    shift = e.mean(axis=0)  # the centred g sums to zero, so shift and scale decouple
+    s = float(((e - shift) * g).sum() / (g * g).sum())
+    residual = e - shift - s * g
+    return CornerFit(shift=shift, scale=s - 1.0, residual=float(np.linalg.norm(residual, axis=1).mean()))
+
+
+@dataclass(frozen=True)
+class Row:
+    proj_2d_px: float
+    fit: CornerFit
+
+
+def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, seed: int = 0) -> tuple[list[Row], int]:
+    """:func:`similarity_fit` and the 2D error of each visible instance's pose (GT region); and the failures."""
+    meta = estimator.meta
+    corners_3d = meta.corners_3d()
+    pts = model_points(dataset.model_path(meta.obj_id), 2000)
+    rows: list[Row] = []
+    failures = 0
+    for frame in dataset.frames()[:limit]:
+        for inst in (i for i in frame.instances if i.obj_id == meta.obj_id and is_visible(i)):
+            region = gt_region(inst, meta.region_size_px)
+            poses, _ = estimator.estimate(dataset.rgb(frame), frame.K, region=region, seed=frame_seed(seed, frame))
+            if not poses:
+                failures += 1
+                continue
+            p = poses[0]
+            gt = project(corners_3d, frame.K, inst.R_m2c, inst.t_m2c)
+            e2d = proj_2d_error(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K)
+            rows.append(Row(e2d, similarity_fit(p.corners_2d, gt)))
+    return rows, failures
+
+
+def summary_line(label: str, rows: Sequence[Row], failures: int) -> str:
+    """A Markdown row: 2D < 5 px, then the quartiles of the 2D error, |shift|, scale - 1 and the residual."""
+    cols = {
+        "2D error (px)": [r.proj_2d_px for r in rows],
+        "|shift| (px)": [float(np.linalg.norm(r.fit.shift)) for r in rows],
+        "scale - 1 (%)": [100 * r.fit.scale for r in rows],
+        "residual (px)": [r.fit.residual for r in rows],
+    }
+    n = len(rows) + failures
+    ok = sum(r.proj_2d_px < 5.0 for r in rows) / n if n else float("nan")
+    cells = [" / ".join(f"{q:.1f}" for q in np.percentile(v, QUANTILES)) if v else "-" for v in cols.values()]
+    return f"| {label} | {n} | {ok:.2f} | " + " | ".join(cells) + " |"
+
+
+HEADER = (
+    "| model, pass | instances | 2D < 5 px | 2D error (px) | |shift| (px) | scale - 1 (%) | residual (px) |\n"
+    "|---|---:|---:|---:|---:|---:|---:|"
+)
+
+
+def main(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--dataset", type=Path, required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--models", type=Path, required=True)
+    p.add_argument("--objects", nargs="+", required=True, help="model directory names under --models")
+    p.add_argument("--limit", type=int, default=None, help="first N frames")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(list(argv))
+    dataset = BopDataset(args.dataset, args.split)
+    print(f"quartiles (25 / 50 / 75 %) per image, ground-truth region, {args.dataset} {args.split}\n")
+    print(HEADER)
+    for name in args.objects:
+        model = OnnxModel.load(args.models / name / MODEL_FILE)
+        for rescale in (False, True):
+            config = EstimatorConfig(rescale=rescale).for_model(model.meta)
+            if rescale and not config.rescale:
+                continue  # an uncalibrated model has no rescaled pass
+            rows, failures = measure(PoseEstimator(model.meta, model.predict, config), dataset, args.limit, args.seed)
+            print(summary_line(f"{name}, {'rescaled' if rescale else 'single'}", rows, failures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
