@@ -1,8 +1,10 @@
 """Where a model's 2D error comes from: its corner peaks split into a shift, a scale and a residual.
 
 On the ground-truth regions of held-out renders, the 8 corner points a pose was solved with (the heatmap peaks,
-``PoseResult.corners_2d``) are compared with the true projected corners ``x_i``. The least-squares fit
-``p_i ~ c + d + s (x_i - c)`` (``c`` the true corners' centroid) splits each image's peak errors into
+``PoseResult.corners_2d``) are compared with the true projected corners ``x_i`` (of the ground-truth pose
+equivalent under the object's symmetries that is closest to the estimate, as ``patchpose eval`` measures 2D).
+The least-squares fit ``p_i ~ c + d + s (x_i - c)`` (``c`` the true corners' centroid) splits each image's peak
+errors into
 
 - a **shift** ``d`` (px): the whole box displaced,
 - a **scale** ``s - 1``: the box too big or too small about its centre (what a depth error looks like; the
@@ -32,8 +34,9 @@ from service.estimator import EstimatorConfig, PoseEstimator
 from service.geometry import project
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import frame_seed, gt_region, is_visible, model_points
-from training.metrics import proj_2d_error
+from training.evaluate import SYMMETRY_STEPS, frame_seed, gt_region, is_visible, model_points
+from training.metrics import closest_symmetric_pose, proj_2d_error
+from training.symmetry import object_symmetry
 
 QUANTILES = (25, 50, 75)
 
@@ -76,6 +79,7 @@ def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, se
     meta = estimator.meta
     corners_3d = meta.corners_3d()
     pts = model_points(dataset.model_path(meta.obj_id), 2000)
+    symmetries = object_symmetry(dataset.models_info[meta.obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
     rows: list[Row] = []
     failures = 0
     for frame in dataset.frames()[:limit]:
@@ -86,8 +90,9 @@ def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, se
                 failures += 1
                 continue
             p = poses[0]
-            gt = project(corners_3d, frame.K, inst.R_m2c, inst.t_m2c)
-            e2d = proj_2d_error(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K)
+            R_gt, t_gt = closest_symmetric_pose(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K, symmetries)
+            gt = project(corners_3d, frame.K, R_gt, t_gt)
+            e2d = proj_2d_error(p.R_m2c, p.t_m2c, R_gt, t_gt, pts, frame.K)
             rows.append(Row(e2d, similarity_fit(p.corners_2d, gt)))
     return rows, failures
 
