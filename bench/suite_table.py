@@ -88,7 +88,7 @@ def summary_table(
     """Per object and method, ``metric`` pooled over the occluder kinds: unoccluded, every occluded bin, 40-60 %.
 
     Every cell of the suite holds the same number of images, so the mean of the cells' rates is the pooled rate;
-    "kept" is the pooled 40-60 % rate over the pooled unoccluded one.
+    "kept" is the pooled 40-60 % rate over the pooled unoccluded one; a bin not in ``bins`` is never read ("-").
     """
     occluded = [b for b in bins if b != "0"]
     lines = [
@@ -98,11 +98,10 @@ def summary_table(
     for obj in objects:
         for label, root in roots.items():
             pooled = {
-                "0": _mean([rate(root, obj, k, "0", metric) for k in kinds]),
-                RETAINED_BIN: _mean([rate(root, obj, k, RETAINED_BIN, metric) for k in kinds]),
+                b: _mean([rate(root, obj, k, b, metric) for k in kinds]) for b in ("0", RETAINED_BIN) if b in bins
             }
             occ = _mean([rate(root, obj, k, b, metric) for k in kinds for b in occluded])
-            cells = [pooled["0"], occ, pooled[RETAINED_BIN], retained(pooled)]
+            cells = [pooled.get("0"), occ, pooled.get(RETAINED_BIN), retained(pooled)]
             lines.append(f"| {obj} | {label} | " + " | ".join(_fmt(v) for v in cells) + " |")
     return "\n".join(lines) + "\n"
 

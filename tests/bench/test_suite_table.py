@@ -71,3 +71,9 @@ def test_summary_pools_the_occluder_kinds_and_the_occluded_bins(tmp_path: Path) 
     assert lines[0] == "| object | method | unoccluded | occluded (20-40 %, 40-60 %) | 40-60 % | kept |"
     # unoccluded (0.8 + 0.6) / 2; occluded over the three known cells (0.6 + 0.2 + 0.4) / 3; kept 0.3 / 0.7
     assert lines[2] == "| can | ours | 0.70 | 0.40 | 0.30 | 0.43 |"
+    # a suite evaluated without the 40-60 % bin: its column and "kept" stay empty, nothing missing is read
+    light = tmp_path / "light"
+    write(light, "can", "shapes", "0", 0.8, 0.1)
+    write(light, "can", "shapes", "20-40", 0.6, 0.1)
+    table = bench.summary_table({"ours": light}, ["can"], ["shapes"], ["0", "20-40"], "proj_2d_5px")
+    assert table.splitlines()[2] == "| can | ours | 0.80 | 0.60 | - | - |"
