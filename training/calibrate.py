@@ -11,7 +11,9 @@ estimator's for comparison, to ``rescale.json`` beside it.
 The default distance is the far end of the model's training range (``config.json``'s
 ``train.distance_range_mm``): the bundled models overestimate ``|t|`` most at the near end (can, box and duck
 measured), and at the far end the pass mostly shrinks images (``INTER_AREA``) rather than enlarging them. The
-choice is not tuned: apart from a prototype on the can, other distances were not measured.
+choice was swept for the bundled models (750-1100 mm, docs/benchmark.md "The calibration distance"): 990 mm, the
+far end for the box and the duck, was their best; for the can (trained to 1120 mm) 990 and 1100 mm are within
+the noise of each other.
 """
 
 from __future__ import annotations
