@@ -34,7 +34,7 @@ from service.estimator import EstimatorConfig, PoseEstimator
 from service.geometry import project
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import SYMMETRY_STEPS, frame_seed, gt_region, is_visible, model_points
+from training.evaluate import SYMMETRY_STEPS, gt_region_poses, model_points
 from training.metrics import closest_symmetric_pose, proj_2d_error
 from training.symmetry import object_symmetry
 
@@ -82,18 +82,14 @@ def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, se
     symmetries = object_symmetry(dataset.models_info[meta.obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
     rows: list[Row] = []
     failures = 0
-    for frame in dataset.frames()[:limit]:
-        for inst in (i for i in frame.instances if i.obj_id == meta.obj_id and is_visible(i)):
-            region = gt_region(inst, meta.region_size_px)
-            poses, _ = estimator.estimate(dataset.rgb(frame), frame.K, region=region, seed=frame_seed(seed, frame))
-            if not poses:
-                failures += 1
-                continue
-            p = poses[0]
-            R_gt, t_gt = closest_symmetric_pose(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K, symmetries)
-            gt = project(corners_3d, frame.K, R_gt, t_gt)
-            e2d = proj_2d_error(p.R_m2c, p.t_m2c, R_gt, t_gt, pts, frame.K)
-            rows.append(Row(e2d, similarity_fit(p.corners_2d, gt)))
+    for frame, inst, p in gt_region_poses(estimator, dataset, seed=seed, limit=limit):
+        if p is None:
+            failures += 1
+            continue
+        R_gt, t_gt = closest_symmetric_pose(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K, symmetries)
+        gt = project(corners_3d, frame.K, R_gt, t_gt)
+        e2d = proj_2d_error(p.R_m2c, p.t_m2c, R_gt, t_gt, pts, frame.K)
+        rows.append(Row(e2d, similarity_fit(p.corners_2d, gt)))
     return rows, failures
 
 

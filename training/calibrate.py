@@ -27,13 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from service.estimator import EstimatorConfig, PoseEstimator
 from service.metadata import ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import frame_seed, gt_region, is_visible
+from training.evaluate import gt_region_poses
 from training.export import CONFIG_FILE, write_metadata
 from training.metrics import relative_depth_error
 
@@ -70,24 +69,13 @@ def depth_errors(
     estimator: PoseEstimator, dataset: BopDataset, num_patches: int, seed: int, limit: int | None, progress: bool
 ) -> DepthErrors:
     """The estimator's relative ``|t|`` errors on the ground-truth regions of the split's visible instances."""
-    meta = estimator.meta
-    frames = dataset.frames()[:limit]
     rel: list[float] = []
     failures = 0
-    for frame in tqdm(frames, desc=f"calibrate {meta.name}", unit="img", disable=not progress):
-        mine = [inst for inst in frame.instances if inst.obj_id == meta.obj_id and is_visible(inst)]
-        if not mine:
-            continue
-        image = dataset.rgb(frame)
-        for inst in mine:
-            region = gt_region(inst, meta.region_size_px)
-            poses, _ = estimator.estimate(
-                image, frame.K, region=region, num_patches=num_patches, seed=frame_seed(seed, frame)
-            )
-            if not poses:
-                failures += 1
-                continue
-            rel.append(relative_depth_error(poses[0].t_m2c, inst.t_m2c))
+    for _, inst, pose in gt_region_poses(estimator, dataset, num_patches, seed, limit, progress):
+        if pose is None:
+            failures += 1
+        else:
+            rel.append(relative_depth_error(pose.t_m2c, inst.t_m2c))
     return DepthErrors(relative=tuple(rel), failures=failures)
 
 

@@ -35,7 +35,7 @@ import itertools
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -213,6 +213,30 @@ def gt_region(inst: GtInstance, side_px: int) -> Region:
         raise ValueError("an instance without visible pixels has no ground-truth region")
     x, y, w, h = inst.bbox_visib
     return Region(x=round(x + w / 2 - side_px / 2), y=round(y + h / 2 - side_px / 2), w=side_px, h=side_px)
+
+
+def gt_region_poses(
+    estimator: PoseEstimator,
+    dataset: BopDataset,
+    num_patches: int | None = None,
+    seed: int = 0,
+    limit: int | None = None,
+    progress: bool = False,
+) -> Iterator[tuple[Frame, GtInstance, PoseResult | None]]:
+    """The estimator's pose (``None`` where it finds none) in the ground-truth region of each visible instance of
+    its object in the first ``limit`` frames: the pose stage alone, with the frame's seed (:func:`frame_seed`)."""
+    meta = estimator.meta
+    for frame in tqdm(dataset.frames()[:limit], desc=meta.name, unit="img", disable=not progress):
+        mine = [inst for inst in frame.instances if inst.obj_id == meta.obj_id and is_visible(inst)]
+        if not mine:
+            continue
+        image = dataset.rgb(frame)
+        for inst in mine:
+            region = gt_region(inst, meta.region_size_px)
+            poses, _ = estimator.estimate(
+                image, frame.K, region=region, num_patches=num_patches, seed=frame_seed(seed, frame)
+            )
+            yield frame, inst, poses[0] if poses else None
 
 
 def region_contains_object(region: Region, inst: GtInstance) -> bool:

@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from service.estimator import PoseResult, Region, Timings
+from service.estimator import EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
 from service.geometry import K_from_intrinsics, project
 from service.metadata import ModelMetadata
+from service.model import OnnxModel
 from tests.onnx_fixture import (
     BOX_HALF_EXTENTS_MM,
     FIXTURE_R_m2c,
@@ -37,6 +38,9 @@ from training.evaluate import (
     EvaluationError,
     evaluate_frame,
     evaluate_models,
+    frame_seed,
+    gt_region,
+    gt_region_poses,
     load_models,
     main,
     match_poses,
@@ -355,3 +359,20 @@ def test_gt_region_mode_counts_an_invisible_instance_as_failure_without_a_call(d
     assert [(r.pose, r.detected, r.proj_2d_px, r.time_s) for r in results] == [(None, False, np.inf, None)]
     assert isinstance(model.estimator, OracleEstimator)
     assert model.estimator.calls == []
+
+
+def test_gt_region_poses_are_the_estimates_in_each_visible_instances_region(
+    dataset: BopDataset, tmp_path: Path
+) -> None:
+    model = OnnxModel.load(build_fixture_model(tmp_path / "models", obj_id=OBJ_ID))
+    est = PoseEstimator(model.meta, model.predict, EstimatorConfig())
+    got = list(gt_region_poses(est, dataset, num_patches=16, seed=3))
+    assert [(f.im_id, inst.obj_id) for f, inst, _ in got] == [(f.im_id, OBJ_ID) for f in dataset.frames()]
+    for frame, inst, pose in got:
+        region = gt_region(inst, model.meta.region_size_px)
+        direct, _ = est.estimate(dataset.rgb(frame), frame.K, region=region, num_patches=16, seed=frame_seed(3, frame))
+        assert pose is not None
+        assert direct
+        np.testing.assert_array_equal(pose.t_m2c, direct[0].t_m2c)
+        assert pose.region == region
+    assert len(list(gt_region_poses(est, dataset, num_patches=16, limit=2))) == 2
