@@ -16,7 +16,9 @@ Writes into ``--out``:
 * the run's ``train_log.csv`` and ``val_log.jsonl`` when they lie beside the checkpoint; when the run
   started from another checkpoint (``patchpose train --init``), the logs of each earlier phase too, as
   ``phase<k>_train_log.csv`` / ``phase<k>_val_log.jsonl`` (oldest phase 1, cut at the iteration the next
-  phase started from), and ``config.json`` lists the phases;
+  phase started from), and ``config.json`` lists the phases; when the oldest run started from an exported
+  model directory (``--init models/NAME``), that directory's phases and logs come first (read at export
+  time, so export before overwriting it);
 * with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
   for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
   the model and its occlusion breakdown (for a symmetric object eval already measures the 2D error
@@ -127,6 +129,29 @@ def training_phases(ckpt_path: Path, ckpt: Checkpoint) -> list[tuple[Path, Check
             raise ExportError(f"the --init chain of {ckpt_path} loops through {parent}")
         chain.append((Path(parent), load_checkpoint(Path(parent))))
     return chain[::-1]
+
+
+def exported_history(model_dir: Path) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """The training phases an exported model directory records, oldest first, and its logs as phase logs.
+
+    The phases are its ``config.json``'s ``phases`` (renumbered from 1), or the directory itself as one phase;
+    the logs map ``phase<k>_<log>`` to text: its own ``phase<k>_*`` files, and its ``train_log.csv`` /
+    ``val_log.jsonl`` as those of its last phase.
+    """
+    config_path = Path(model_dir) / CONFIG_FILE
+    if not config_path.is_file():
+        raise ExportError(f"the --init model directory {model_dir} has no {CONFIG_FILE}")
+    config = json.loads(config_path.read_text())
+    own = {"iterations": config["iterations"], "network": config["network"], "train": config["train"]}
+    phases = [{**p, "phase": k} for k, p in enumerate(config.get("phases") or [own], start=1)]
+    logs: dict[str, str] = {}
+    for log in RUN_LOGS:
+        for k in range(1, len(phases)):
+            if (f := Path(model_dir) / f"phase{k}_{log}").is_file():
+                logs[f.name] = f.read_text()
+        if (f := Path(model_dir) / log).is_file():
+            logs[f"phase{len(phases)}_{log}"] = f.read_text()
+    return phases, logs
 
 
 def copy_phase_logs(path: Path, up_to_iteration: int, out_dir: Path, prefix: str) -> None:
@@ -281,16 +306,21 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     meta, mesh = exported_metadata(ckpt, out_dir, version)
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
+    phases = training_phases(ckpt_path, ckpt)
+    root_init = Path(phases[0][1].train.get("init") or "")
+    from_model_dir = root_init != Path() and root_init.is_dir()
+    inherited, inherited_logs = exported_history(root_init) if from_model_dir else ([], {})
     export_onnx(ckpt, meta, onnx_path, opset)
     copy_run_files(mesh, ckpt_path, out_dir)
-    phases = training_phases(ckpt_path, ckpt)
-    for k, (path, phase) in enumerate(phases[:-1], start=1):
+    for name, text in inherited_logs.items():
+        (out_dir / name).write_text(text)
+    for k, (path, phase) in enumerate(phases[:-1], start=len(inherited) + 1):
         copy_phase_logs(path, phase.iteration, out_dir, f"phase{k}_")
     config = export_config(ckpt, meta)
-    if len(phases) > 1:
-        config["phases"] = [
+    if len(inherited) + len(phases) > 1:
+        config["phases"] = inherited + [
             {"phase": k, "iterations": p.iteration, "network": p.network.to_dict(), "train": p.train}
-            for k, (_, p) in enumerate(phases, start=1)
+            for k, (_, p) in enumerate(phases, start=len(inherited) + 1)
         ]
     (out_dir / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
     return onnx_path

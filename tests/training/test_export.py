@@ -112,6 +112,37 @@ def test_export_carries_the_logs_of_every_training_phase(tmp_path: Path) -> None
 
 
 @pytest.mark.slow
+def test_a_fine_tune_of_an_exported_model_carries_that_model_s_phases(tmp_path: Path) -> None:
+    first = _checkpoint(tmp_path, "phase1", iteration=4)
+    (first.parent / "train_log.csv").write_text("iteration,loss\n4,0.5\n")
+    second = _checkpoint(tmp_path, "phase2", iteration=3, init=first)
+    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
+    (second.parent / "val_log.jsonl").write_text('{"iteration": 3, "x": 1}\n')
+    model = tmp_path / "models" / "fakebox"
+    export(second, model)
+    third = _checkpoint(tmp_path, "phase3", iteration=5, init=model)
+    (third.parent / "train_log.csv").write_text("iteration,loss\n5,0.2\n")
+    export(third, model)  # into the directory it started from: its history is read first
+    assert (model / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
+    assert (model / "phase2_train_log.csv").read_text() == "iteration,loss\n3,0.3\n"
+    assert (model / "phase2_val_log.jsonl").read_text() == '{"iteration": 3, "x": 1}\n'
+    assert (model / "train_log.csv").read_text() == "iteration,loss\n5,0.2\n"
+    phases = json.loads((model / CONFIG_FILE).read_text())["phases"]
+    assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3), (3, 5)]
+    assert phases[2]["train"]["init"] == str(model)
+    single = tmp_path / "models" / "single"
+    export(first, single)
+    fourth = _checkpoint(tmp_path, "phase4", iteration=2, init=single)
+    export(fourth, tmp_path / "models" / "tuned")
+    tuned = json.loads((tmp_path / "models" / "tuned" / CONFIG_FILE).read_text())["phases"]
+    assert [(p["phase"], p["iterations"]) for p in tuned] == [(1, 4), (2, 2)]
+    assert (tmp_path / "models" / "tuned" / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
+    (single / CONFIG_FILE).unlink()
+    with pytest.raises(ExportError, match=r"no config\.json"):
+        export(fourth, tmp_path / "models" / "again")
+
+
+@pytest.mark.slow
 def test_an_exported_model_directory_gives_back_the_checkpoint_it_came_from(tmp_path: Path) -> None:
     ckpt_path = _checkpoint(tmp_path)
     out = tmp_path / "models" / "fakebox"
