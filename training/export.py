@@ -307,9 +307,11 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
     phases = training_phases(ckpt_path, ckpt)
-    root_init = Path(phases[0][1].train.get("init") or "")
-    from_model_dir = root_init != Path() and root_init.is_dir()
-    inherited, inherited_logs = exported_history(root_init) if from_model_dir else ([], {})
+    root_init = phases[0][1].train.get("init")  # the chain ends at no init or at an exported model directory
+    inherited: list[dict[str, Any]] = []
+    inherited_logs: dict[str, str] = {}
+    if isinstance(root_init, str) and Path(root_init).is_dir():
+        inherited, inherited_logs = exported_history(Path(root_init))
     export_onnx(ckpt, meta, onnx_path, opset)
     copy_run_files(mesh, ckpt_path, out_dir)
     for name, text in inherited_logs.items():
