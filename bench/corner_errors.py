@@ -11,7 +11,10 @@ errors into
   rescaled pass, ``service/rescale.py``, targets its bias),
 - a **residual** (px, mean over the corners): what no shift and scale explain, the box's shape wrong,
 
-and prints their quartiles beside the pose's 2D reprojection error, with and without the rescaled pass::
+and prints their quartiles beside the pose's 2D reprojection error, for the single pass, the rescaled pass and
+(for a model with a corner noise calibration, ``service/corner_noise.py``) the rescaled pass with the corners
+weighted by it; then each configuration's median corner error at each depth rank under the true pose (0 = the
+corner farthest from the camera), the error that calibration measures::
 
     python bench/corner_errors.py --dataset data/box_test --split test --models models --objects box --limit 60
 
@@ -30,15 +33,22 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from service.corner_noise import depth_ranks, median_error_by_rank
 from service.estimator import EstimatorConfig, PoseEstimator
 from service.geometry import project
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import SYMMETRY_STEPS, gt_region_poses, model_points
-from training.metrics import closest_symmetric_pose, proj_2d_error
-from training.symmetry import object_symmetry
+from training.evaluate import closest_gt_pose, gt_region_poses, model_points, symmetry_transforms
+from training.metrics import proj_2d_error
 
 QUANTILES = (25, 50, 75)
+
+PASSES = {
+    "single": EstimatorConfig(),
+    "rescaled": EstimatorConfig(rescale=True),
+    "rescaled, weighted": EstimatorConfig(rescale=True, weighted_pnp=True),
+}
+"""The estimator configurations measured, by label (each where the model carries what it needs)."""
 
 
 @dataclass(frozen=True)
@@ -70,8 +80,12 @@ def similarity_fit(corners_est: ArrayLike, corners_gt: ArrayLike) -> CornerFit:
 
 @dataclass(frozen=True)
 class Row:
+    """One pose: its 2D error, its corner fit, its 8 corner errors (px) and their depth ranks under the true pose."""
+
     proj_2d_px: float
     fit: CornerFit
+    corner_px: NDArray[np.float64]
+    ranks: NDArray[np.int64]
 
 
 def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, seed: int = 0) -> tuple[list[Row], int]:
@@ -79,17 +93,18 @@ def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, se
     meta = estimator.meta
     corners_3d = meta.corners_3d()
     pts = model_points(dataset.model_path(meta.obj_id), 2000)
-    symmetries = object_symmetry(dataset.models_info[meta.obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
+    symmetries = symmetry_transforms(dataset, meta.obj_id)
     rows: list[Row] = []
     failures = 0
     for frame, inst, p in gt_region_poses(estimator, dataset, seed=seed, limit=limit):
         if p is None:
             failures += 1
             continue
-        R_gt, t_gt = closest_symmetric_pose(p.R_m2c, p.t_m2c, inst.R_m2c, inst.t_m2c, pts, frame.K, symmetries)
+        R_gt, t_gt = closest_gt_pose(p, inst, pts, frame.K, symmetries)
         gt = project(corners_3d, frame.K, R_gt, t_gt)
         e2d = proj_2d_error(p.R_m2c, p.t_m2c, R_gt, t_gt, pts, frame.K)
-        rows.append(Row(e2d, similarity_fit(p.corners_2d, gt)))
+        corner_px = np.linalg.norm(p.corners_2d - gt, axis=1)
+        rows.append(Row(e2d, similarity_fit(p.corners_2d, gt), corner_px, depth_ranks(corners_3d, R_gt, t_gt)))
     return rows, failures
 
 
@@ -106,6 +121,19 @@ def summary_line(label: str, rows: Sequence[Row], failures: int) -> str:
     cells = [" / ".join(f"{q:.1f}" for q in np.percentile(v, QUANTILES)) if v else "-" for v in cols.values()]
     return f"| {label} | {n} | {ok:.2f} | " + " | ".join(cells) + " |"
 
+
+def rank_line(label: str, rows: Sequence[Row]) -> str:
+    """A Markdown row: the median corner error (px) at each depth rank, farthest first (``-`` without poses)."""
+    if not rows:
+        return f"| {label} | " + " | ".join("-" * 8) + " |"
+    medians = median_error_by_rank([r.corner_px for r in rows], [r.ranks for r in rows])
+    return f"| {label} | " + " | ".join(f"{m:.1f}" for m in medians) + " |"
+
+
+RANK_HEADER = (
+    "| model, pass | rank 0 (farthest) | 1 | 2 | 3 | 4 | 5 | 6 | 7 (nearest) |\n"
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+)
 
 HEADER = (
     "| model, pass | instances | 2D < 5 px | 2D error (px) | |shift| (px) | scale - 1 (%) | residual (px) |\n"
@@ -125,14 +153,19 @@ def main(argv: Sequence[str]) -> int:
     dataset = BopDataset(args.dataset, args.split)
     print(f"quartiles (25 / 50 / 75 %) per image, ground-truth region, {args.dataset} {args.split}\n")
     print(HEADER)
+    by_rank: list[str] = []
     for name in args.objects:
         model = OnnxModel.load(args.models / name / MODEL_FILE)
-        for rescale in (False, True):
-            config = EstimatorConfig(rescale=rescale).for_model(model.meta)
-            if rescale and not config.rescale:
-                continue  # an uncalibrated model has no rescaled pass
+        for label, wanted in PASSES.items():
+            config = wanted.for_model(model.meta)
+            if config != wanted:
+                continue  # a model without the calibration a pass needs
             rows, failures = measure(PoseEstimator(model.meta, model.predict, config), dataset, args.limit, args.seed)
-            print(summary_line(f"{name}, {'rescaled' if rescale else 'single'}", rows, failures))
+            print(summary_line(f"{name}, {label}", rows, failures))
+            by_rank.append(rank_line(f"{name}, {label}", rows))
+    print("\nmedian corner error (px) by depth rank under the true pose\n")
+    print(RANK_HEADER)
+    print("\n".join(by_rank))
     return 0
 
 

@@ -6,7 +6,10 @@ Each *variant* is the service's estimator with some run-time rules changed (no r
   (:data:`service.heatmaps.AGGREGATION_RULES`);
 * ``multi``: the pose from each corner's best local maxima (``EstimatorConfig.pose_rule = "multi"``);
 * ``guided``: half the patches uniform, half where the first half found the object
-  (``EstimatorConfig.sampling = "guided"``).
+  (``EstimatorConfig.sampling = "guided"``);
+* ``rescale``: the calibrated rescaled pass (``EstimatorConfig.rescale``, :mod:`service.rescale`);
+* ``weighted``: the rescaled pass with the corners weighted by the model's calibrated corner noise
+  (``EstimatorConfig.weighted_pnp``, :mod:`service.corner_noise`), the service's default.
 
 Every variant runs :func:`training.evaluate.evaluate_models` on the same frames with the same per-frame seeds,
 on every given split of a suite object (``patchpose suite``: ``test_<kind>_<bin>``), with the ground-truth region
@@ -57,8 +60,9 @@ VARIANTS: Mapping[str, Mapping[str, Any]] = {
     "multi": {"pose_rule": "multi"},
     "guided": {"sampling": "guided"},
     "rescale": {"rescale": True},
+    "weighted": {"rescale": True, "weighted_pnp": True},
 }
-"""Variant name -> the :class:`EstimatorConfig` fields it changes (``mean`` is the service's default)."""
+"""Variant name -> the :class:`EstimatorConfig` fields it changes (``mean``: the paper's single pass)."""
 
 
 def estimator_config(variant: str) -> EstimatorConfig:

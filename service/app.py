@@ -106,10 +106,19 @@ class ModelRegistry:
                 )
                 self.metrics.track_queue(name, queue_depth(batcher))
                 config = EstimatorConfig(
-                    num_patches=s.default_num_patches, max_instances=s.default_max_instances, rescale=s.rescale
+                    num_patches=s.default_num_patches,
+                    max_instances=s.default_max_instances,
+                    rescale=s.rescale,
+                    weighted_pnp=s.weighted_pnp,
                 ).for_model(model.meta)
                 served[name] = ServedModel(model, batcher, PoseEstimator(model.meta, batcher, config))
-                log.info("loaded %s from %s (rescaled pass: %s)", name, path, "on" if config.rescale else "off")
+                log.info(
+                    "loaded %s from %s (rescaled pass: %s, weighted corners: %s)",
+                    name,
+                    path,
+                    "on" if config.rescale else "off",
+                    "on" if config.weighted_pnp else "off",
+                )
         except ModelLoadError:
             for m in served.values():
                 m.batcher.close()

@@ -33,6 +33,11 @@ the calibrated distance (:mod:`service.rescale`); ``n`` more patches per pass, a
 bias is divided out of the final translation (``PoseResult.rescaled``; where a rescaled pass finds no pose
 the first pose stands, not rescaled). Given ``centres`` are the first pass's.
 
+**Corner weighting** (``EstimatorConfig.weighted_pnp``, needs the model's ``ModelMetadata.corner_noise``):
+every ``"global"`` pose (first and rescaled passes) is refined once more on its RANSAC inliers by weighted
+least squares, each corner weighted by the calibrated error of its depth rank under the RANSAC pose
+(:mod:`service.corner_noise`), so the hidden far corners count less. ``"multi"`` poses are not reweighted.
+
 **Pose score** (``PoseResult.score`` in ``[0, 1]``): the product of the heatmap agreement
 (:class:`PeakScore`) and the pose's rigid consistency with its corners
 (:func:`service.confidence.corner_consistency`: ``exp(-r / (0.05 d))``, ``r`` the worst corner's
@@ -69,6 +74,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.confidence import corner_consistency
+from service.corner_noise import noise_weighted_pose
 from service.detection import DetectionConfig, coverage_map, detect_centres
 from service.geometry import R_to_quat_wxyz, project
 from service.grid import Canvas, HeatmapGrid
@@ -81,7 +87,7 @@ from service.heatmaps import (
     peak_mass,
 )
 from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_maxima, pose_from_hypotheses
-from service.metadata import ModelMetadata, RescaleCalibration
+from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.patches import extract_patches, normalise
 from service.pnp import PnPConfig, PnPError, solve_pnp
 from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
@@ -241,6 +247,9 @@ class EstimatorConfig:
         rescale: re-estimate each pose with the object resized to the model's calibrated apparent distance
             (``ModelMetadata.rescale``, :mod:`service.rescale`); the model must carry that calibration
             (:meth:`for_model` turns it off for one that does not, as the service and ``patchpose eval`` do).
+        weighted_pnp: refine each ``"global"`` pose with the corners weighted by the model's calibrated corner
+            noise (``ModelMetadata.corner_noise``, :mod:`service.corner_noise`); the model must carry it
+            (:meth:`for_model` turns it off for one that does not).
     """
 
     num_patches: int = 64
@@ -258,10 +267,16 @@ class EstimatorConfig:
     hypothesis_min_ratio: float = 0.3
     hypothesis_nms_cells: int = 2
     rescale: bool = False
+    weighted_pnp: bool = False
 
     def for_model(self, meta: ModelMetadata) -> EstimatorConfig:
-        """This configuration for ``meta``'s network: ``rescale`` kept only if the model carries its calibration."""
-        return self if not self.rescale or meta.rescale is not None else dataclasses.replace(self, rescale=False)
+        """This configuration for ``meta``'s network: ``rescale`` and ``weighted_pnp`` kept only where the model
+        carries their calibrations."""
+        return dataclasses.replace(
+            self,
+            rescale=self.rescale and meta.rescale is not None,
+            weighted_pnp=self.weighted_pnp and meta.corner_noise is not None,
+        )
 
 
 class PoseEstimator:
@@ -290,6 +305,9 @@ class PoseEstimator:
         if config.rescale and meta.rescale is None:
             raise ValueError(f"model {meta.name!r} carries no rescale calibration (run patchpose calibrate)")
         self._rescale = meta.rescale if config.rescale else None
+        if config.weighted_pnp and meta.corner_noise is None:
+            raise ValueError(f"model {meta.name!r} carries no corner noise calibration (run patchpose calibrate)")
+        self._noise = meta.corner_noise if config.weighted_pnp else None
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -405,7 +423,9 @@ class PoseEstimator:
         timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
 
         if hyps is None:
-            return pose_from_corners(self._corners_3d, peaks.xy, K, self.config.pnp, rng, timings, reg, score)
+            return pose_from_corners(
+                self._corners_3d, peaks.xy, K, self.config.pnp, rng, timings, reg, score, self._noise
+            )
         return self._pose_from_hypotheses(hyps, agg, canvas, K, rng, timings, reg, score)
 
     def _rescaled(
@@ -551,9 +571,12 @@ def pose_from_corners(
     timings: Timings,
     region: Region,
     score: float | None = None,
+    noise: CornerNoise | None = None,
 ) -> PoseResult | None:
     """PnP + RANSAC (:func:`service.pnp.solve_pnp`) on the 8 corners ``corners_2d`` (8, 2) px of ``region``.
 
+    With a corner ``noise`` model the RANSAC pose is refined with the corners weighted by it
+    (:func:`service.corner_noise.noise_weighted_pose`).
     The RANSAC seed is drawn from ``rng``; the time goes to ``timings.pnp_ms``. ``None`` when PnP fails.
     The pose's score is ``score`` (default: the fraction of the corners PnP keeps as inliers, for a network
     without confidence) times :func:`service.confidence.corner_consistency` of the pose and ``corners_2d``.
@@ -561,6 +584,8 @@ def pose_from_corners(
     tp = time.perf_counter()
     try:
         pose = solve_pnp(corners_3d, corners_2d, K, pnp, seed=int(rng.integers(0, 2**31 - 1)))
+        if noise is not None:
+            pose = noise_weighted_pose(noise, corners_3d, corners_2d, K, pose, pnp)
     except PnPError:
         pose = None
     timings.pnp_ms += (time.perf_counter() - tp) * 1e3

@@ -22,6 +22,9 @@ image region that is resized to it.
 ``rescale`` (patch models, optional, written by ``patchpose calibrate``): the scale normalisation of
 :mod:`service.rescale`, the apparent distance the estimator re-presents the object at, the number of
 such passes and the network's relative ``|t|`` bias there, measured on held-out renders.
+
+``corner_noise`` (patch models, optional, written by ``patchpose calibrate``): the median error of the corner
+peaks by depth rank, which weights the corners in the pose's final refinement (:mod:`service.corner_noise`).
 """
 
 from __future__ import annotations
@@ -77,6 +80,27 @@ class RescaleCalibration(BaseModel):
     n_images: int = Field(gt=0, description="poses the median was taken over")
 
 
+class CornerNoise(BaseModel):
+    """How far the network's corner peaks land from the true corners, by depth rank (:mod:`service.corner_noise`)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    median_error_px: tuple[float, ...] = Field(
+        min_length=8,
+        max_length=8,
+        description="median peak-to-true-corner distance (px) of the corner at each depth rank, farthest first",
+    )
+    measured_on: str = Field(description="dataset and split the errors were measured on")
+    n_poses: int = Field(gt=0, description="poses the medians were taken over")
+
+    @field_validator("median_error_px")
+    @classmethod
+    def _positive(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(np.isfinite(e) and e > 0 for e in v):
+            raise ValueError(f"median errors must be positive and finite, got {v}")
+        return v
+
+
 class ModelMetadata(BaseModel):
     """Self-description of one object's network (a patch-heatmap network or a holistic baseline: ``family``)."""
 
@@ -115,6 +139,7 @@ class ModelMetadata(BaseModel):
     region_size_px: int = Field(gt=0, description="side of the square region sampled around a detection")
     mesh_file: str | None = Field(default=None, description="mesh beside the ONNX file (PLY, mm)")
     rescale: RescaleCalibration | None = Field(default=None, description="scale normalisation (module docstring)")
+    corner_noise: CornerNoise | None = Field(default=None, description="corner noise by depth rank (module docstring)")
 
     @field_validator("corner_order")
     @classmethod
@@ -125,8 +150,8 @@ class ModelMetadata(BaseModel):
 
     @model_validator(mode="after")
     def _family_geometry(self) -> ModelMetadata:
-        if self.family != "patch-heatmap" and self.rescale is not None:
-            raise ValueError("rescale is a patch-heatmap model's field")
+        if self.family != "patch-heatmap" and (self.rescale is not None or self.corner_noise is not None):
+            raise ValueError("rescale and corner_noise are a patch-heatmap model's fields")
         if self.family == "patch-heatmap":
             if self.input_size is not None:
                 raise ValueError("input_size is a holistic model's field; patch-heatmap models have patch_size")

@@ -13,7 +13,8 @@ Every OpenCV success flag is checked and failures raise a subclass of :class:`Pn
 No lens distortion (the project's camera model is a pinhole ``K``). The input checks
 (:func:`checked_correspondences`) and the checks and refinement of a RANSAC output
 (:func:`refined_ransac_pose`) are shared with solvers of other correspondence sets
-(:mod:`service.hypotheses`).
+(:mod:`service.hypotheses`). :func:`weighted_refinement` refines a pose by weighted least squares, for points
+whose noise differs (:mod:`service.corner_noise`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.geometry import project, transform
+
+WEIGHTED_ITERATIONS = 20
+"""Levenberg-Marquardt iterations of :func:`weighted_refinement` at most."""
+
+LM_TRIES = 8
+"""Damping increases (x10 each) tried per iteration before :func:`weighted_refinement` stops."""
 
 
 class PnPError(RuntimeError):
@@ -177,15 +184,77 @@ def refined_ransac_pose(
     if extent <= config.min_extent_px:
         raise InvalidPoseError(f"the inliers' image points spread over {extent:.2f} px only: a degenerate set")
     rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], K, None, rvec, tvec)
-    rvec = np.asarray(rvec, dtype=np.float64).reshape(3)
+    mask = np.zeros(len(obj), dtype=bool)
+    mask[idx] = True
+    return validated_pose(obj, img, K, rvec, tvec, mask, config)
+
+
+def validated_pose(
+    obj: NDArray[np.float64],
+    img: NDArray[np.float64],
+    K: NDArray[np.float64],
+    rvec: ArrayLike,
+    tvec: ArrayLike,
+    inliers: NDArray[np.bool_],
+    config: PnPConfig,
+) -> PnPResult:
+    """The refined pose ``(rvec, tvec)`` of ``obj`` as a :class:`PnPResult`, after the validity checks.
+
+    :class:`InvalidPoseError` for a non-finite pose or a point of ``obj`` at depth ``<= config.min_depth_mm``;
+    the reprojection error is the mean over the ``inliers`` ``(N,)`` bool.
+    """
+    r = np.asarray(rvec, dtype=np.float64).reshape(3)
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
-    if not (np.isfinite(rvec).all() and np.isfinite(t).all()):
+    if not (np.isfinite(r).all() and np.isfinite(t).all()):
         raise InvalidPoseError("refinement produced a non-finite pose")
-    R = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
+    R = np.asarray(cv2.Rodrigues(r)[0], dtype=np.float64)
     depth = transform(obj, R, t)[:, 2]
     if np.any(depth <= config.min_depth_mm):
         raise InvalidPoseError(f"pose puts points at depth {depth.min():.1f} mm (<= {config.min_depth_mm} mm)")
-    err = np.linalg.norm(project(obj[idx], K, R, t) - img[idx], axis=1)
-    mask = np.zeros(len(obj), dtype=bool)
-    mask[idx] = True
-    return PnPResult(R_m2c=R, t_m2c=t, inliers=mask, reprojection_error_px=float(err.mean()))
+    err = np.linalg.norm(project(obj[inliers], K, R, t) - img[inliers], axis=1)
+    return PnPResult(R_m2c=R, t_m2c=t, inliers=inliers.copy(), reprojection_error_px=float(err.mean()))
+
+
+def weighted_refinement(
+    obj: ArrayLike,
+    img: ArrayLike,
+    K: ArrayLike,
+    start: PnPResult,
+    sigma_px: ArrayLike,
+    config: PnPConfig = PnPConfig(),
+    iterations: int = WEIGHTED_ITERATIONS,
+) -> PnPResult:
+    """``start`` refined on its inliers by weighted least squares: minimises ``sum_i |x_i(R, t) - img_i|^2 / s_i^2``.
+
+    Levenberg-Marquardt on the 6 pose parameters (Rodrigues vector, translation) with OpenCV's projection
+    Jacobian (``cv2.projectPoints``); a step is taken only where it lowers the cost, so the result is never worse
+    than ``start`` by that cost. ``sigma_px`` ``(N,)``: each point's error scale (only the ratios matter; the
+    points' isotropic 2D noise). The result is validated like :func:`solve_pnp`'s (:func:`validated_pose`).
+    """
+    o, x, Km = checked_correspondences(obj, img, K, config)
+    s = np.asarray(sigma_px, dtype=np.float64).reshape(-1)
+    if s.shape != (len(o),) or not (np.isfinite(s).all() and (s > 0).all()):
+        raise ValueError(f"sigma_px must be {len(o)} positive finite values, got {s}")
+    keep = start.inliers
+    o_in, x_in = o[keep], x[keep]
+    w = np.repeat(1.0 / s[keep], 2)  # the rows of a projection Jacobian are x0, y0, x1, y1, ...
+
+    def residuals(p: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        proj, jac = cv2.projectPoints(o_in, p[:3], p[3:], Km, None)
+        return (proj.reshape(-1) - x_in.reshape(-1)) * w, jac[:, :6] * w[:, None]
+
+    p = np.concatenate([cv2.Rodrigues(start.R_m2c)[0].reshape(3), start.t_m2c])
+    r, J = residuals(p)
+    cost, damping = float(r @ r), 1e-3
+    for _ in range(iterations):
+        H, g = J.T @ J, J.T @ r
+        for _ in range(LM_TRIES):
+            step = np.linalg.solve(H + damping * np.diag(np.diag(H)) + 1e-12 * np.eye(6), -g)
+            r_new, J_new = residuals(p + step)
+            if float(r_new @ r_new) < cost:
+                p, r, J, cost, damping = p + step, r_new, J_new, float(r_new @ r_new), damping / 3.0
+                break
+            damping *= 10.0
+        else:
+            break  # no step lowers the cost: converged
+    return validated_pose(o, x, Km, p[:3], p[3:], keep, config)

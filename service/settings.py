@@ -46,6 +46,11 @@ class Settings(BaseSettings):
         description="re-estimate each pose at the model's calibrated apparent distance (service.rescale), "
         "for models that carry the calibration (patchpose calibrate); others run the single pass",
     )
+    weighted_pnp: bool = Field(
+        default=True,
+        description="refine each pose with the corners weighted by the model's calibrated corner noise "
+        "(service.corner_noise), for models that carry it (patchpose calibrate); others weigh the corners alike",
+    )
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
 
     @model_validator(mode="after")

@@ -1,12 +1,19 @@
-"""``patchpose calibrate``: measure a patch network's depth bias at one apparent distance and store it in its ONNX file.
+"""``patchpose calibrate``: measure a patch network's corner noise and depth bias and store them in its ONNX file.
 
 The rescaled estimator (:mod:`service.rescale`) shows every object at ``distance_mm`` before its final
 pass; there the network's remaining error of ``|t_m2c|`` is, to first order, one relative bias. This
 command runs that estimator (with zero bias) on the ground-truth regions of held-out renders (a
-validation split, never the test split the model is reported on), takes the median over the poses of
-``|t_est| / |t_gt| - 1`` and writes :class:`service.metadata.RescaleCalibration` into the model's
-``metadata_props`` (the rest of the file is unchanged), and the measured numbers, with the single-pass
-estimator's for comparison, to ``rescale.json`` beside it.
+validation split, never the test split the model is reported on) and measures, in order:
+
+1. the **corner noise** (:class:`service.metadata.CornerNoise`, :mod:`service.corner_noise`): the median
+   distance of the final pass's corner peaks from the true projected corners (of the ground-truth pose
+   equivalent under the object's symmetries closest to the estimate), at each depth rank under the
+   ground-truth pose, with the corners weighted alike;
+2. the **depth bias**: the median over the poses of ``|t_est| / |t_gt| - 1`` with the corners weighted by
+   that noise model, as the service runs (:class:`service.metadata.RescaleCalibration`).
+
+Both are written into the model's ``metadata_props`` (the rest of the file is unchanged), and the measured
+numbers, with the single-pass and the unweighted estimators' for comparison, to ``rescale.json`` beside it.
 
 The default distance is the far end of the model's training range (``config.json``'s
 ``train.distance_range_mm``): the bundled models overestimate ``|t|`` most at the near end (can, box and duck
@@ -28,11 +35,13 @@ from typing import Any
 
 import numpy as np
 
+from service.corner_noise import depth_ranks, median_error_by_rank
 from service.estimator import EstimatorConfig, PoseEstimator
-from service.metadata import ModelMetadata, RescaleCalibration
+from service.geometry import project
+from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import gt_region_poses
+from training.evaluate import closest_gt_pose, gt_region_poses, model_points, symmetry_transforms
 from training.export import CONFIG_FILE, write_metadata
 from training.metrics import relative_depth_error
 
@@ -43,11 +52,21 @@ class CalibrationError(RuntimeError):
     """The calibration could not be measured (no model, no distance, no pose)."""
 
 
+MODEL_POINTS = 2000
+"""Mesh points of the symmetry search that picks the ground-truth corners (as ``patchpose eval``'s default)."""
+
+
 @dataclass(frozen=True)
-class DepthErrors:
-    """Relative ``|t|`` errors ``|t_est| / |t_gt| - 1`` of the poses found, and how many regions gave none."""
+class PoseErrors:
+    """The poses' relative ``|t|`` errors ``|t_est| / |t_gt| - 1`` and corner errors, and the regions without one.
+
+    ``corner_px[m]``: the 8 distances (px) of pose ``m``'s corner points from the true projected corners;
+    ``ranks[m]``: those corners' depth ranks under the ground-truth pose (:func:`service.corner_noise.depth_ranks`).
+    """
 
     relative: tuple[float, ...]
+    corner_px: tuple[tuple[float, ...], ...]
+    ranks: tuple[tuple[int, ...], ...]
     failures: int
 
     def summary(self) -> dict[str, float | int]:
@@ -65,18 +84,28 @@ class DepthErrors:
         }
 
 
-def depth_errors(
+def pose_errors(
     estimator: PoseEstimator, dataset: BopDataset, num_patches: int, seed: int, limit: int | None, progress: bool
-) -> DepthErrors:
-    """The estimator's relative ``|t|`` errors on the ground-truth regions of the split's visible instances."""
+) -> PoseErrors:
+    """The estimator's :class:`PoseErrors` on the ground-truth regions of the split's visible instances."""
+    meta = estimator.meta
+    corners_3d = meta.corners_3d()
+    pts = model_points(dataset.model_path(meta.obj_id), MODEL_POINTS)
+    symmetries = symmetry_transforms(dataset, meta.obj_id)
     rel: list[float] = []
+    corner_px: list[tuple[float, ...]] = []
+    ranks: list[tuple[int, ...]] = []
     failures = 0
-    for _, inst, pose in gt_region_poses(estimator, dataset, num_patches, seed, limit, progress):
+    for frame, inst, pose in gt_region_poses(estimator, dataset, num_patches, seed, limit, progress):
         if pose is None:
             failures += 1
-        else:
-            rel.append(relative_depth_error(pose.t_m2c, inst.t_m2c))
-    return DepthErrors(relative=tuple(rel), failures=failures)
+            continue
+        rel.append(relative_depth_error(pose.t_m2c, inst.t_m2c))
+        R_gt, t_gt = closest_gt_pose(pose, inst, pts, frame.K, symmetries)
+        gt = project(corners_3d, frame.K, R_gt, t_gt)
+        corner_px.append(tuple(float(e) for e in np.linalg.norm(pose.corners_2d - gt, axis=1)))
+        ranks.append(tuple(int(r) for r in depth_ranks(corners_3d, R_gt, t_gt)))
+    return PoseErrors(relative=tuple(rel), corner_px=tuple(corner_px), ranks=tuple(ranks), failures=failures)
 
 
 def training_far_distance(model_dir: Path) -> float:
@@ -90,9 +119,10 @@ def training_far_distance(model_dir: Path) -> float:
     return float(rng[1])
 
 
-def with_rescale(meta: ModelMetadata, rescale: RescaleCalibration) -> ModelMetadata:
-    """``meta`` with its ``rescale`` field replaced (validated like a loaded file)."""
-    return ModelMetadata.model_validate({**meta.model_dump(), "rescale": rescale.model_dump()})
+def with_calibration(meta: ModelMetadata, rescale: RescaleCalibration, noise: CornerNoise | None) -> ModelMetadata:
+    """``meta`` with its ``rescale`` and ``corner_noise`` fields replaced (validated like a loaded file)."""
+    update = {"rescale": rescale.model_dump(), "corner_noise": None if noise is None else noise.model_dump()}
+    return ModelMetadata.model_validate({**meta.model_dump(), **update})
 
 
 def calibrate(
@@ -120,28 +150,36 @@ def calibrate(
     zero = RescaleCalibration(
         distance_mm=distance, passes=passes, depth_bias=0.0, max_zoom=max_zoom, measured_on=measured_on, n_images=1
     )
-    unbiased = with_rescale(model.meta, zero)
-    single = depth_errors(
-        PoseEstimator(unbiased, model.predict, EstimatorConfig()), dataset, num_patches, seed, limit, progress
-    )
-    rescaled = depth_errors(
-        PoseEstimator(unbiased, model.predict, EstimatorConfig(rescale=True)),
-        dataset,
-        num_patches,
-        seed,
-        limit,
-        progress,
-    )
+    unbiased = with_calibration(model.meta, zero, None)
+
+    def errors(meta: ModelMetadata, config: EstimatorConfig) -> PoseErrors:
+        return pose_errors(PoseEstimator(meta, model.predict, config), dataset, num_patches, seed, limit, progress)
+
+    single = errors(unbiased, EstimatorConfig())
+    rescaled = errors(unbiased, EstimatorConfig(rescale=True))
     if not rescaled.relative:
         raise CalibrationError(f"no pose on {measured_on}: nothing to calibrate")
-    rescale = zero.model_copy(
-        update={"depth_bias": float(np.median(rescaled.relative)), "n_images": len(rescaled.relative)}
+    noise = CornerNoise(
+        median_error_px=tuple(float(e) for e in median_error_by_rank(rescaled.corner_px, rescaled.ranks)),
+        measured_on=measured_on,
+        n_poses=len(rescaled.corner_px),
     )
-    write_metadata(path, with_rescale(model.meta, rescale))
+    weighted = errors(with_calibration(model.meta, zero, noise), EstimatorConfig(rescale=True, weighted_pnp=True))
+    if not weighted.relative:
+        raise CalibrationError(f"no pose on {measured_on} with the corners weighted: nothing to calibrate")
+    rescale = zero.model_copy(
+        update={"depth_bias": float(np.median(weighted.relative)), "n_images": len(weighted.relative)}
+    )
+    write_metadata(path, with_calibration(model.meta, rescale, noise))
     report: dict[str, Any] = {
         "model": model.meta.name,
         "rescale": rescale.model_dump(),
-        "relative_depth_error": {"single_pass": single.summary(), "rescaled": rescaled.summary()},
+        "corner_noise": noise.model_dump(),
+        "relative_depth_error": {
+            "single_pass": single.summary(),
+            "rescaled": rescaled.summary(),
+            "rescaled_weighted": weighted.summary(),
+        },
         "num_patches": num_patches,
         "seed": seed,
     }
@@ -185,6 +223,8 @@ def main(argv: list[str]) -> int:
     err = report["relative_depth_error"]
     print(
         f"{report['model']}: median relative |t| error single pass {err['single_pass']['median']:+.4f}, "
-        f"rescaled {err['rescaled']['median']:+.4f} (stored as depth_bias); wrote {args.model / MODEL_FILE}"
+        f"rescaled {err['rescaled']['median']:+.4f}, with weighted corners {err['rescaled_weighted']['median']:+.4f} "
+        f"(stored as depth_bias); corner noise by depth rank (px, farthest first) "
+        f"{' '.join(f'{e:.1f}' for e in report['corner_noise']['median_error_px'])}; wrote {args.model / MODEL_FILE}"
     )
     return 0

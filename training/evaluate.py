@@ -136,6 +136,8 @@ class EvalModel:
     estimator: Estimator
     rescaled: bool = False
     """Whether ``estimator`` runs the model's calibrated rescaled pass (``meta.rescale``)."""
+    weighted: bool = False
+    """Whether ``estimator`` weights the corners by the model's calibrated noise (``meta.corner_noise``)."""
 
     @property
     def symmetric(self) -> bool:
@@ -237,6 +239,23 @@ def gt_region_poses(
                 image, frame.K, region=region, num_patches=num_patches, seed=frame_seed(seed, frame)
             )
             yield frame, inst, poses[0] if poses else None
+
+
+def symmetry_transforms(dataset: BopDataset, obj_id: int) -> NDArray[np.float64]:
+    """The object's symmetry transforms from its ``models_info`` (continuous ones at :data:`SYMMETRY_STEPS`)."""
+    return object_symmetry(dataset.models_info[obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
+
+
+def closest_gt_pose(
+    pose: PoseResult,
+    inst: GtInstance,
+    pts: NDArray[np.float64],
+    K: NDArray[np.float64],
+    symmetries: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(R_gt, t_gt)``: the instance's ground-truth pose equivalent under ``symmetries`` closest to ``pose`` (the one
+    its 2D error is measured against, :func:`training.metrics.closest_symmetric_pose`)."""
+    return metrics.closest_symmetric_pose(pose.R_m2c, pose.t_m2c, inst.R_m2c, inst.t_m2c, pts, K, symmetries)
 
 
 def region_contains_object(region: Region, inst: GtInstance) -> bool:
@@ -697,14 +716,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
                 "or load it with a detector_models_dir holding the object's patch network"
             )
     pts = {m.meta.obj_id: model_points(dataset.model_path(m.meta.obj_id), config.max_model_points) for m in models}
-    symmetry_transforms = {
-        m.meta.name: (
-            object_symmetry(dataset.models_info[m.meta.obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
-            if m.symmetric
-            else IDENTITY
-        )
-        for m in models
-    }
+    symmetries = {m.meta.name: symmetry_transforms(dataset, m.meta.obj_id) if m.symmetric else IDENTITY for m in models}
     all_frames = dataset.frames()
     frames_of = {
         m.meta.name: [f for f in all_frames if any(i.obj_id == m.meta.obj_id for i in f.instances)][: config.limit]
@@ -727,7 +739,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
                     pts[m.meta.obj_id],
                     dataset.models_info[m.meta.obj_id].diameter_mm,
                     config,
-                    symmetry_transforms[m.meta.name],
+                    symmetries[m.meta.name],
                     partial(dataset.mask_visib, frame),
                 )
                 results += res
@@ -747,6 +759,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "metric_3d": "ADI" if m.symmetric else "ADD",
             "rescale": m.meta.rescale.model_dump() if m.rescaled and m.meta.rescale is not None else None,
             "rescaled_poses": sum(r.pose is not None and r.pose.rescaled for r in mine),
+            "corner_noise": m.meta.corner_noise.model_dump() if m.weighted and m.meta.corner_noise else None,
             "summary": summarise(mine),
             "by_occlusion": breakdown(mine),
             "calibration": calibration(mine),
@@ -844,7 +857,9 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
         own_config = config.for_model(model.meta)
         own = PoseEstimator(model.meta, model.predict, own_config)
         estimator: Estimator = own if detector is None else DetectedBy(own, detector, config.max_instances)
-        return EvalModel(meta=model.meta, estimator=estimator, rescaled=own_config.rescale)
+        return EvalModel(
+            meta=model.meta, estimator=estimator, rescaled=own_config.rescale, weighted=own_config.weighted_pnp
+        )
     holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
 
@@ -858,7 +873,7 @@ def patch_detector(models: Sequence[OnnxModel], obj_id: int, config: EstimatorCo
             f"detection for object {obj_id} needs exactly one patch network of it in {models_dir}, "
             f"found {[m.meta.name for m in patch]}"
         )
-    detection_only = replace(config, rescale=False)  # rescaling acts on poses, not on detection
+    detection_only = replace(config, rescale=False, weighted_pnp=False)  # both act on poses, not on detection
     return pose_estimator_detector(PoseEstimator(patch[0].meta, patch[0].predict, detection_only))
 
 
@@ -922,6 +937,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="re-estimate each pose with the object resized to its calibrated distance, for models that carry the "
         "calibration (patchpose calibrate), as the service does (default); --no-rescale: the paper's single pass",
     )  # fmt: skip
+    p.add_argument(
+        "--weighted-pnp", action=argparse.BooleanOptionalAction, default=True,
+        help="refine each pose with the corners weighted by the model's calibrated corner noise, for models that "
+        "carry it, as the service does (default); --no-weighted-pnp: the corners weigh alike (the paper)",
+    )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
@@ -943,6 +963,7 @@ def main(argv: list[str]) -> int:
             pose_rule=args.pose_rule,
             sampling="guided" if args.sampling == "guided" else "uniform",
             rescale=args.rescale,
+            weighted_pnp=args.weighted_pnp,
         ),
         progress=not args.no_progress,
         sampling="uniform" if args.sampling == "guided" else args.sampling,

@@ -262,7 +262,8 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
         "model": meta.name,
         "note": (
             "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX, "
-            "with the estimator settings given; rescale: the model's metadata.rescale calibration); "
+            "with the estimator settings given; rescale, weighted_pnp: the model's metadata.rescale and "
+            "metadata.corner_noise calibrations); "
             "rates are fractions; for symmetric objects the 2D error is against the closest symmetric ground truth"
         ),
     }

@@ -12,7 +12,7 @@ from service.model import OnnxModel
 from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
 from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
-from training.calibrate import depth_errors
+from training.calibrate import pose_errors
 
 
 def test_similarity_fit_recovers_a_known_shift_scale_and_residual() -> None:
@@ -36,15 +36,20 @@ def test_measure_and_the_table_on_the_fixture_network(tmp_path: Path, capsys: py
     model = OnnxModel.load(build_fixture_model(tmp_path / "models", obj_id=OBJ_ID))
     est = PoseEstimator(model.meta, model.predict, EstimatorConfig())
     rows, failures = bench.measure(est, dataset, limit=None)
-    depth = depth_errors(est, dataset, num_patches=64, seed=0, limit=None, progress=False)
+    depth = pose_errors(est, dataset, num_patches=64, seed=0, limit=None, progress=False)
     assert len(rows) == len(depth.relative) > 0  # one row per pose the estimator finds, the same poses
     assert failures == depth.failures
     assert all(np.isfinite(r.proj_2d_px) and r.fit.residual >= 0 for r in rows)
+    np.testing.assert_allclose([r.corner_px for r in rows], depth.corner_px)  # calibrate measures the same errors
+    np.testing.assert_array_equal([r.ranks for r in rows], depth.ranks)
 
     argv = ["--dataset", str(dataset.root), "--split", "test", "--models", str(tmp_path / "models")]
     assert bench.main([*argv, "--objects", model.meta.name]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[2] == bench.HEADER.splitlines()[0]
     # an uncalibrated model has no rescaled pass: one row, the single pass's
-    assert [line.split(" | ")[0] for line in out[4:]] == [f"| {model.meta.name}, single"]
+    assert [line.split(" | ")[0] for line in out[4:5]] == [f"| {model.meta.name}, single"]
+    assert not out[5]
     assert out[4] == bench.summary_line(f"{model.meta.name}, single", rows, failures)
+    ranks_at = out.index(bench.RANK_HEADER.splitlines()[0])
+    assert out[ranks_at + 2 :] == [bench.rank_line(f"{model.meta.name}, single", rows)]

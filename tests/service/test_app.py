@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.client import AsyncPoseClient, RetryPolicy, ServiceUnavailableError
-from service.metadata import RescaleCalibration
+from service.metadata import CornerNoise, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from service.schemas import ModelsResponse, PoseResponse
 from tests.onnx_fixture import build_fixture_model
@@ -237,20 +237,28 @@ def test_bundled_models_serve_their_samples() -> None:
             PoseResponse.model_validate(r.json())
 
 
+RESCALE = RescaleCalibration(distance_mm=900.0, passes=1, depth_bias=0.02, measured_on="x", n_images=4)
+NOISE = CornerNoise(median_error_px=(8.0, 7.0, 5.0, 5.0, 4.0, 4.0, 3.0, 3.0), measured_on="x", n_poses=4)
+CALIBRATIONS = {"rescale": ("rescale", RESCALE), "weighted_pnp": ("corner_noise", NOISE)}
+"""Setting (and ``EstimatorConfig`` field) -> the ``ModelMetadata`` field it needs and a calibration for it."""
+
+
 @pytest.mark.parametrize("enabled", [True, False])
-def test_models_with_a_rescale_calibration_get_the_rescaled_pass_unless_disabled(
-    tmp_path: Path, image_png: bytes, enabled: bool
+@pytest.mark.parametrize("setting", sorted(CALIBRATIONS))
+def test_models_with_a_calibration_get_its_rule_unless_the_setting_disables_it(
+    tmp_path: Path, image_png: bytes, setting: str, enabled: bool
 ) -> None:
-    cal = RescaleCalibration(distance_mm=900.0, passes=1, depth_bias=0.02, measured_on="x/val", n_images=40)
-    build_fixture_model(tmp_path, name="calibrated", rescale=cal)
+    """The rescaled pass (``rescale``) and the corner weighting (``weighted_pnp``) each need their calibration."""
+    field, cal = CALIBRATIONS[setting]
+    build_fixture_model(tmp_path, name="calibrated", **{field: cal})
     build_fixture_model(tmp_path, name="plain")
-    app = create_app(make_settings(tmp_path, rescale=enabled))
+    app = create_app(make_settings(tmp_path, **{setting: enabled}))
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
         served = registry(app).require_ready()
-        assert served["calibrated"].estimator.config.rescale is enabled
-        assert served["plain"].estimator.config.rescale is False
+        assert getattr(served["calibrated"].estimator.config, setting) is enabled
+        assert getattr(served["plain"].estimator.config, setting) is False
         listed = ModelsResponse.model_validate(c.get("/models").json())
-        assert {m.name: m.metadata.rescale for m in listed.models} == {"calibrated": cal, "plain": None}
+        assert {m.name: getattr(m.metadata, field) for m in listed.models} == {"calibrated": cal, "plain": None}
         r = c.post("/pose", files={"image": ("a.png", image_png)}, data={"objects": "calibrated", "seed": "0"})
         assert r.status_code == 200, r.text

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from service.geometry import CORNER_ORDER, bbox_corners, diameter
-from service.metadata import PREFIX, MetadataError, ModelMetadata
+from service.metadata import PREFIX, CornerNoise, MetadataError, ModelMetadata
 from tests.onnx_fixture import fixture_metadata
 
 
@@ -101,4 +101,15 @@ def test_inconsistent_family_geometry_is_a_metadata_error(family: str, fields: d
     props = fixture_metadata(family="patch-heatmap").to_props()
     props |= {PREFIX + k: json.dumps(v) for k, v in {**fields, "family": family}.items()}
     with pytest.raises(MetadataError, match=match):
+        ModelMetadata.from_props(props)
+
+
+def test_a_corner_noise_model_round_trips_and_only_patch_models_carry_one() -> None:
+    noise = CornerNoise(median_error_px=(8.0, 6.5, 5.0, 5.0, 4.5, 4.0, 3.0, 3.5), measured_on="box/val", n_poses=40)
+    meta = linemod_meta().model_copy(update={"corner_noise": noise})
+    assert ModelMetadata.from_props(meta.to_props()).corner_noise == noise
+    props = fixture_metadata(family="patch-heatmap").to_props()
+    props |= {PREFIX + k: json.dumps(v) for k, v in {**HOLISTIC, "family": "holistic-heatmap"}.items()}
+    props[PREFIX + "corner_noise"] = json.dumps(noise.model_dump())
+    with pytest.raises(MetadataError, match="corner_noise"):
         ModelMetadata.from_props(props)

@@ -13,6 +13,7 @@ from service.pnp import (
     PnPError,
     TooFewInliersError,
     solve_pnp,
+    weighted_refinement,
 )
 
 K = K_from_intrinsics(572.4114, 573.57043, 325.2611, 242.04899)
@@ -108,3 +109,41 @@ def test_corners_collapsed_to_one_point_are_no_pose() -> None:
     R, _ = random_poses(1, 8)[0]
     far = np.array([0.0, 0.0, 40_000.0])  # a real, tiny projection (~2.5 px) is still a pose with a lower bound 0
     assert solve_pnp(CORNERS, project(CORNERS, K, R, far), K, PnPConfig(min_extent_px=0.0)).t_m2c[2] > 0
+
+
+def test_weighted_refinement_with_equal_weights_is_the_least_squares_pose() -> None:
+    rng = np.random.default_rng(7)
+    for R, t in random_poses(10, 7):
+        uv = project(CORNERS, K, R, t) + rng.normal(scale=1.0, size=(8, 2))
+        plain = solve_pnp(CORNERS, uv, K)
+        same = weighted_refinement(CORNERS, uv, K, plain, np.full(8, 2.5))
+        assert rotation_angle_deg(same.R_m2c, plain.R_m2c) < 0.05
+        np.testing.assert_allclose(same.t_m2c, plain.t_m2c, atol=0.05)
+        assert same.reprojection_error_px <= plain.reprojection_error_px + 1e-6
+
+
+def test_weighted_refinement_recovers_an_exact_pose_from_a_perturbed_start() -> None:
+    for R, t in random_poses(10, 8):
+        uv = project(CORNERS, K, R, t)
+        start = solve_pnp(CORNERS, uv + np.random.default_rng(0).normal(scale=3.0, size=(8, 2)), K)
+        res = weighted_refinement(CORNERS, uv, K, start, np.linspace(1.0, 4.0, 8))
+        assert rotation_angle_deg(res.R_m2c, R) < 1e-3
+        np.testing.assert_allclose(res.t_m2c, t, atol=1e-2)
+
+
+def test_weighted_refinement_follows_the_trusted_points() -> None:
+    """A corner moved by 6 px (an inlier): trusted alike it moves the pose, distrusted it hardly does."""
+    for R, t in random_poses(10, 9):
+        uv = project(CORNERS, K, R, t)
+        uv[0] += (4.0, -4.5)
+        start = solve_pnp(CORNERS, uv, K)
+        distrusted = weighted_refinement(CORNERS, uv, K, start, np.r_[100.0, np.ones(7)])
+        assert np.linalg.norm(distrusted.t_m2c - t) < 0.2 * np.linalg.norm(start.t_m2c - t)
+
+
+@pytest.mark.parametrize("sigma", [np.ones(7), np.r_[np.ones(7), 0.0], np.r_[np.ones(7), np.inf]])
+def test_weighted_refinement_rejects_bad_error_scales(sigma: np.ndarray) -> None:
+    R, t = random_poses(1, 0)[0]
+    uv = project(CORNERS, K, R, t)
+    with pytest.raises(ValueError, match="sigma_px"):
+        weighted_refinement(CORNERS, uv, K, solve_pnp(CORNERS, uv, K), sigma)

@@ -144,7 +144,7 @@ def relative_depth_error(meta: ModelMetadata, oracle: ScaleOracle, t: NDArray, r
 def test_rescaling_needs_the_models_calibration() -> None:
     on = EstimatorConfig(rescale=True)
     assert on.for_model(linemod_meta()).rescale is False
-    assert on.for_model(calibrated(linemod_meta(), 900.0)) is on
+    assert on.for_model(calibrated(linemod_meta(), 900.0)) == on
     assert EstimatorConfig().for_model(calibrated(linemod_meta(), 900.0)).rescale is False
     with pytest.raises(ValueError, match="calibration"):
         PoseEstimator(linemod_meta(), ScaleOracle(linemod_meta(), np.eye(3), np.array([0, 0, 800.0])),

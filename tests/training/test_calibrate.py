@@ -12,7 +12,7 @@ from service.estimator import EstimatorConfig, PoseEstimator
 from service.model import MODEL_FILE, OnnxModel
 from tests.onnx_fixture import build_fixture_model
 from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
-from training.calibrate import REPORT_FILE, depth_errors, main
+from training.calibrate import REPORT_FILE, main, pose_errors
 from training.evaluate import load_models
 
 FAR_MM = 900.0
@@ -25,7 +25,7 @@ def model_dir(tmp_path: Path) -> Path:
     return path
 
 
-def test_calibrate_stores_the_median_bias_that_makes_the_rescaled_estimator_unbiased(
+def test_calibrate_stores_the_corner_noise_and_the_median_bias_that_makes_the_estimator_unbiased(
     model_dir: Path, tmp_path: Path
 ) -> None:
     dataset = write_tiny_bop(tmp_path / "bop")
@@ -40,13 +40,23 @@ def test_calibrate_stores_the_median_bias_that_makes_the_rescaled_estimator_unbi
     assert cal is not None
     assert (cal.distance_mm, cal.passes, cal.measured_on) == (FAR_MM, 1, "bop/test")
     report = json.loads((model_dir / REPORT_FILE).read_text())
-    rescaled = report["relative_depth_error"]["rescaled"]
-    assert cal.depth_bias == pytest.approx(rescaled["median"])
-    assert cal.n_images == rescaled["n_poses"] > 0
+    weighted = report["relative_depth_error"]["rescaled_weighted"]
+    assert cal.depth_bias == pytest.approx(weighted["median"])
+    assert cal.n_images == weighted["n_poses"] > 0
     assert report["relative_depth_error"]["single_pass"]["n_poses"] > 0
 
-    est = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True))
-    after = depth_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
+    noise = model.meta.corner_noise
+    assert noise is not None
+    assert report["corner_noise"] == noise.model_dump(mode="json")
+    unweighted = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True))
+    measured = pose_errors(unweighted, dataset, num_patches=16, seed=0, limit=None, progress=False)
+    assert noise.n_poses == len(measured.corner_px) > 0
+    pairs = list(zip(measured.corner_px, measured.ranks, strict=True))
+    by_rank = [np.median([e[list(r).index(k)] for e, r in pairs]) for k in range(8)]
+    np.testing.assert_allclose(noise.median_error_px, by_rank, rtol=1e-6)
+
+    est = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True, weighted_pnp=True))
+    after = pose_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
     assert abs(cal.depth_bias) > 0.01  # the template network is biased when shown the box at 900 mm ...
     assert abs(float(np.median(after.relative))) < 1e-9  # ... and calibrated, it is not (on the same split)
     assert load_models(model_dir.parent, [], EstimatorConfig(rescale=True))[0].rescaled

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from service.estimator import EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
 from service.geometry import K_from_intrinsics, project
-from service.metadata import ModelMetadata
+from service.metadata import CornerNoise, ModelMetadata
 from service.model import OnnxModel
 from tests.onnx_fixture import (
     BOX_HALF_EXTENTS_MM,
@@ -376,3 +376,17 @@ def test_gt_region_poses_are_the_estimates_in_each_visible_instances_region(
         np.testing.assert_array_equal(pose.t_m2c, direct[0].t_m2c)
         assert pose.region == region
     assert len(list(gt_region_poses(est, dataset, num_patches=16, limit=2))) == 2
+
+
+@pytest.mark.parametrize(("flags", "weighted"), [([], True), (["--no-weighted-pnp"], False)])
+def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_not_to(
+    dataset: BopDataset, tmp_path: Path, flags: list[str], weighted: bool
+) -> None:
+    noise = CornerNoise(median_error_px=(9.0, 7.0, 5.0, 4.5, 4.0, 3.5, 3.5, 3.5), measured_on="x", n_poses=4)
+    build_fixture_model(tmp_path / "models", corner_noise=noise)
+    out = tmp_path / "out"
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(out)]
+    assert main([*argv, "--num-patches", "16", "--no-progress", *flags]) == 0
+    reported = json.loads((out / METRICS_FILE).read_text())["objects"]["fixture"]["corner_noise"]
+    assert reported == (noise.model_dump(mode="json") if weighted else None)
+    assert load_models(tmp_path / "models", [], EstimatorConfig(weighted_pnp=weighted))[0].weighted is weighted
