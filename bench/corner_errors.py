@@ -33,12 +33,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from service.corner_noise import depth_ranks, median_error_by_rank
+from service.corner_noise import median_error_by_rank
 from service.estimator import EstimatorConfig, PoseEstimator
-from service.geometry import project
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import closest_gt_pose, gt_region_poses, model_points, symmetry_transforms
+from training.evaluate import corner_match, gt_region_poses, model_points, symmetry_transforms
 from training.metrics import proj_2d_error
 
 QUANTILES = (25, 50, 75)
@@ -100,11 +99,9 @@ def measure(estimator: PoseEstimator, dataset: BopDataset, limit: int | None, se
         if p is None:
             failures += 1
             continue
-        R_gt, t_gt = closest_gt_pose(p, inst, pts, frame.K, symmetries)
-        gt = project(corners_3d, frame.K, R_gt, t_gt)
-        e2d = proj_2d_error(p.R_m2c, p.t_m2c, R_gt, t_gt, pts, frame.K)
-        corner_px = np.linalg.norm(p.corners_2d - gt, axis=1)
-        rows.append(Row(e2d, similarity_fit(p.corners_2d, gt), corner_px, depth_ranks(corners_3d, R_gt, t_gt)))
+        m = corner_match(p, inst, corners_3d, pts, frame.K, symmetries)
+        e2d = proj_2d_error(p.R_m2c, p.t_m2c, m.R_gt, m.t_gt, pts, frame.K)
+        rows.append(Row(e2d, similarity_fit(p.corners_2d, m.gt_2d), m.error_px, m.ranks))
     return rows, failures
 
 

@@ -35,13 +35,12 @@ from typing import Any
 
 import numpy as np
 
-from service.corner_noise import depth_ranks, median_error_by_rank
+from service.corner_noise import median_error_by_rank
 from service.estimator import EstimatorConfig, PoseEstimator
-from service.geometry import project
 from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
-from training.evaluate import closest_gt_pose, gt_region_poses, model_points, symmetry_transforms
+from training.evaluate import corner_match, gt_region_poses, model_points, symmetry_transforms
 from training.export import CONFIG_FILE, write_metadata
 from training.metrics import relative_depth_error
 
@@ -101,10 +100,9 @@ def pose_errors(
             failures += 1
             continue
         rel.append(relative_depth_error(pose.t_m2c, inst.t_m2c))
-        R_gt, t_gt = closest_gt_pose(pose, inst, pts, frame.K, symmetries)
-        gt = project(corners_3d, frame.K, R_gt, t_gt)
-        corner_px.append(tuple(float(e) for e in np.linalg.norm(pose.corners_2d - gt, axis=1)))
-        ranks.append(tuple(int(r) for r in depth_ranks(corners_3d, R_gt, t_gt)))
+        match = corner_match(pose, inst, corners_3d, pts, frame.K, symmetries)
+        corner_px.append(tuple(float(e) for e in match.error_px))
+        ranks.append(tuple(int(r) for r in match.ranks))
     return PoseErrors(relative=tuple(rel), corner_px=tuple(corner_px), ranks=tuple(ranks), failures=failures)
 
 

@@ -46,8 +46,9 @@ import trimesh
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from service.corner_noise import depth_ranks
 from service.estimator import POSE_RULES, Estimator, EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
-from service.geometry import rotation_angle_deg
+from service.geometry import project, rotation_angle_deg
 from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
 from service.metadata import ModelMetadata
@@ -246,16 +247,37 @@ def symmetry_transforms(dataset: BopDataset, obj_id: int) -> NDArray[np.float64]
     return object_symmetry(dataset.models_info[obj_id]).transforms(num_continuous=SYMMETRY_STEPS)
 
 
-def closest_gt_pose(
+@dataclass(frozen=True)
+class CornerMatch:
+    """A pose's 8 corner points against the instance's ground truth (:func:`corner_match`).
+
+    ``R_gt``, ``t_gt``: the ground-truth pose equivalent under the object's symmetries closest to the estimate
+    (the one its 2D error is measured against, :func:`training.metrics.closest_symmetric_pose`); ``gt_2d``
+    ``(8, 2)``: the corners projected under it; ``error_px``
+    ``(8,)``: each corner point's distance from its projection under that pose; ``ranks`` ``(8,)``: the corners'
+    depth ranks under it (:func:`service.corner_noise.depth_ranks`).
+    """
+
+    R_gt: NDArray[np.float64]
+    t_gt: NDArray[np.float64]
+    gt_2d: NDArray[np.float64]
+    error_px: NDArray[np.float64]
+    ranks: NDArray[np.int64]
+
+
+def corner_match(
     pose: PoseResult,
     inst: GtInstance,
+    corners_3d: NDArray[np.float64],
     pts: NDArray[np.float64],
     K: NDArray[np.float64],
     symmetries: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(R_gt, t_gt)``: the instance's ground-truth pose equivalent under ``symmetries`` closest to ``pose`` (the one
-    its 2D error is measured against, :func:`training.metrics.closest_symmetric_pose`)."""
-    return metrics.closest_symmetric_pose(pose.R_m2c, pose.t_m2c, inst.R_m2c, inst.t_m2c, pts, K, symmetries)
+) -> CornerMatch:
+    """:class:`CornerMatch` of ``pose`` (its ``corners_2d``) and ``inst`` (model points ``pts`` pick the symmetry)."""
+    R_gt, t_gt = metrics.closest_symmetric_pose(pose.R_m2c, pose.t_m2c, inst.R_m2c, inst.t_m2c, pts, K, symmetries)
+    gt_2d = project(corners_3d, K, R_gt, t_gt)
+    error_px = np.linalg.norm(pose.corners_2d - gt_2d, axis=1)
+    return CornerMatch(R_gt, t_gt, gt_2d, error_px, depth_ranks(corners_3d, R_gt, t_gt))
 
 
 def region_contains_object(region: Region, inst: GtInstance) -> bool:

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from service.corner_noise import depth_ranks
 from service.estimator import EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
-from service.geometry import K_from_intrinsics, project
+from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R
 from service.metadata import CornerNoise, ModelMetadata
 from service.model import OnnxModel
 from tests.onnx_fixture import (
@@ -26,7 +27,16 @@ from tests.onnx_fixture import (
     fixture_metadata,
     write_box_ply,
 )
-from training.bop import EMPTY_BBOX, BopDataset, BopWriter, Frame, FrameAnnotation, ObjectInfo, instance_from_masks
+from training.bop import (
+    EMPTY_BBOX,
+    BopDataset,
+    BopWriter,
+    Frame,
+    FrameAnnotation,
+    GtInstance,
+    ObjectInfo,
+    instance_from_masks,
+)
 from training.evaluate import (
     CURVES_FILE,
     METRICS_FILE,
@@ -36,6 +46,7 @@ from training.evaluate import (
     EvalConfig,
     EvalModel,
     EvaluationError,
+    corner_match,
     evaluate_frame,
     evaluate_models,
     frame_seed,
@@ -390,3 +401,22 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
     reported = json.loads((out / METRICS_FILE).read_text())["objects"]["fixture"]["corner_noise"]
     assert reported == (noise.model_dump(mode="json") if weighted else None)
     assert load_models(tmp_path / "models", [], EstimatorConfig(weighted_pnp=weighted))[0].weighted is weighted
+
+
+def test_corner_match_measures_against_the_closest_symmetric_ground_truth() -> None:
+    corners = bbox_corners((-50.0, -35.0, -20.0), (50.0, 35.0, 20.0))
+    pts = np.random.default_rng(0).uniform(-1, 1, (500, 3)) * [50.0, 35.0, 20.0]
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180 degrees about z: a symmetry of this box
+    symmetries = np.stack([np.eye(4), flip])
+    R_gt, t_gt = quat_wxyz_to_R((0.9, 0.2, -0.3, 0.1)), np.array([20.0, -10.0, 700.0])
+    inst = GtInstance(OBJ_ID, R_gt, t_gt, 1.0, (0, 0, 1, 1), (0, 0, 1, 1))
+    R_est = R_gt @ flip[:3, :3]  # the same box, turned by its symmetry
+    uv = project(corners, K, R_est, t_gt) + np.array([3.0, 4.0])
+    pose = PoseResult(R_est, t_gt, uv, 0.5, 8, Region(0, 0, 1, 1))
+    m = corner_match(pose, inst, corners, pts, K, symmetries)
+    np.testing.assert_allclose(m.R_gt, R_est, atol=1e-9)  # not the annotated R_gt
+    np.testing.assert_allclose(m.error_px, 5.0, atol=1e-6)
+    np.testing.assert_allclose(m.gt_2d, uv - [3.0, 4.0], atol=1e-6)
+    np.testing.assert_array_equal(m.ranks, depth_ranks(corners, R_est, t_gt))
+    alone = corner_match(pose, inst, corners, pts, K, np.eye(4)[None])
+    assert (alone.error_px > 5.5).any()  # without the symmetry, the annotated pose is the only ground truth
