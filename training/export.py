@@ -17,8 +17,8 @@ Writes into ``--out``:
   started from another checkpoint (``patchpose train --init``), the logs of each earlier phase too, as
   ``phase<k>_train_log.csv`` / ``phase<k>_val_log.jsonl`` (oldest phase 1, cut at the iteration the next
   phase started from), and ``config.json`` lists the phases; when the oldest run started from an exported
-  model directory (``--init models/NAME``), that directory's phases and logs come first (read at export
-  time, so export before overwriting it);
+  model directory (``--init models/NAME``), that directory's phases and logs come first, as the run's
+  snapshot recorded them when it started (:mod:`training.lineage`);
 * with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
   for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
   the model and its occlusion breakdown (for a symmetric object eval already measures the 2D error
@@ -49,16 +49,15 @@ from service.metadata import ModelMetadata
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, CheckpointFields, load_checkpoint
-from training.loop import TRAIN_LOG, VAL_LOG, logs_up_to
+from training.lineage import CONFIG_FILE, RUN_LOGS, LineageError, inherited_history, training_phases
+from training.loop import logs_up_to
 from training.mesh import mesh_files
 from training.patches import FramePool, corner_reachability
 from training.symmetry import object_symmetry
 
-CONFIG_FILE = "config.json"
 SAMPLES_DIR = "samples"
 SAMPLES_GT = "gt.json"
 VALIDATION_FILE = "validation.json"
-RUN_LOGS = (TRAIN_LOG, VAL_LOG)
 DEFAULT_OPSET = 17
 
 C = TypeVar("C", bound=CheckpointFields[Any])
@@ -116,42 +115,6 @@ def training_reachability(ckpt: Checkpoint, max_frames: int = 100) -> float | No
         max_frames=max_frames,
     )  # fmt: skip
     return corner_reachability(pool, ckpt.network, np.random.default_rng(0))
-
-
-def training_phases(ckpt_path: Path, ckpt: Checkpoint) -> list[tuple[Path, Checkpoint]]:
-    """The checkpoints a model was trained through, oldest first, ending with ``ckpt`` (read from ``ckpt_path``).
-
-    Follows ``train["init"]`` (the ``--init`` checkpoint of a run) as long as those files exist.
-    """
-    chain = [(Path(ckpt_path), ckpt)]
-    while (parent := chain[-1][1].train.get("init")) and Path(parent).is_file():
-        if any(Path(parent).resolve() == p.resolve() for p, _ in chain):
-            raise ExportError(f"the --init chain of {ckpt_path} loops through {parent}")
-        chain.append((Path(parent), load_checkpoint(Path(parent))))
-    return chain[::-1]
-
-
-def exported_history(model_dir: Path) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """The training phases an exported model directory records, oldest first, and its logs as phase logs.
-
-    The phases are its ``config.json``'s ``phases`` (renumbered from 1), or the directory itself as one phase;
-    the logs map ``phase<k>_<log>`` to text: its own ``phase<k>_*`` files, and its ``train_log.csv`` /
-    ``val_log.jsonl`` as those of its last phase.
-    """
-    config_path = Path(model_dir) / CONFIG_FILE
-    if not config_path.is_file():
-        raise ExportError(f"the --init model directory {model_dir} has no {CONFIG_FILE}")
-    config = json.loads(config_path.read_text())
-    own = {"iterations": config["iterations"], "network": config["network"], "train": config["train"]}
-    phases = [{**p, "phase": k} for k, p in enumerate(config.get("phases") or [own], start=1)]
-    logs: dict[str, str] = {}
-    for log in RUN_LOGS:
-        for k in range(1, len(phases)):
-            if (f := Path(model_dir) / f"phase{k}_{log}").is_file():
-                logs[f.name] = f.read_text()
-        if (f := Path(model_dir) / log).is_file():
-            logs[f"phase{len(phases)}_{log}"] = f.read_text()
-    return phases, logs
 
 
 def copy_phase_logs(path: Path, up_to_iteration: int, out_dir: Path, prefix: str) -> None:
@@ -307,12 +270,11 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     meta, mesh = exported_metadata(ckpt, out_dir, version)
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path = out_dir / MODEL_FILE
-    phases = training_phases(ckpt_path, ckpt)
-    root_init = phases[0][1].train.get("init")  # the chain ends at no init or at an exported model directory
-    inherited: list[dict[str, Any]] = []
-    inherited_logs: dict[str, str] = {}
-    if isinstance(root_init, str) and Path(root_init).is_dir():
-        inherited, inherited_logs = exported_history(Path(root_init))
+    try:
+        phases = training_phases(ckpt_path, ckpt)
+        inherited, inherited_logs = inherited_history(*phases[0])
+    except LineageError as exc:
+        raise ExportError(str(exc)) from exc
     export_onnx(ckpt, meta, onnx_path, opset)
     copy_run_files(mesh, ckpt_path, out_dir)
     for name, text in inherited_logs.items():

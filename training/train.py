@@ -49,6 +49,7 @@ from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.bop import BopDataset, ObjectInfo
 from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, load_init, save_checkpoint
 from training.evaluate import gt_region, model_points
+from training.lineage import snapshot_history
 from training.loop import LOG_FIELDS as LOG_FIELDS  # the run files' names and the schedule, re-exported
 from training.loop import TRAIN_LOG as TRAIN_LOG
 from training.loop import VAL_LOG as VAL_LOG
@@ -330,6 +331,8 @@ def run_training(
             raise TrainingError(f"--init {init}: {exc}") from exc
         if ctx.is_main:
             print(f"starting from the weights of {init} (iteration {base.iteration})", file=sys.stderr)
+            if Path(init).is_dir():  # its history as it is now: a later export may replace the directory
+                snapshot_history(Path(init), run_dir)
     elif resumed is None and resume and ctx.is_main:
         print(f"--resume: no checkpoint in {run_dir} yet, starting from iteration 0", file=sys.stderr)
     scaled = ScaledHeatmaps(net)

@@ -1,4 +1,5 @@
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from training.checkpoint import (
     save_checkpoint,
 )
 from training.export import CONFIG_FILE, ExportError, export, main, write_samples
+from training.lineage import INIT_HISTORY_DIR, snapshot_history
 from training.network import PatchHeatmapNet, preset
 from training.train import model_metadata
 
@@ -140,6 +142,30 @@ def test_a_fine_tune_of_an_exported_model_carries_that_model_s_phases(tmp_path: 
     (single / CONFIG_FILE).unlink()
     with pytest.raises(ExportError, match=r"no config\.json"):
         export(fourth, tmp_path / "models" / "again")
+
+
+@pytest.mark.slow
+def test_a_fine_tune_keeps_the_history_its_init_directory_had_when_it_started(tmp_path: Path) -> None:
+    first = _checkpoint(tmp_path, "phase1", iteration=4)
+    (first.parent / "train_log.csv").write_text("iteration,loss\n4,0.5\n")
+    model = tmp_path / "models" / "fakebox"
+    export(first, model)
+    second = _checkpoint(tmp_path, "phase2", iteration=3, init=model)
+    snapshot_history(model, second.parent)  # what `patchpose train --init models/fakebox` does on start
+    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
+    other = _checkpoint(tmp_path, "other", iteration=9)
+    (other.parent / "train_log.csv").write_text("iteration,loss\n9,0.9\n")
+    export(other, model)  # the directory is replaced before the fine-tune is exported
+    export(second, tmp_path / "models" / "tuned")
+    tuned = tmp_path / "models" / "tuned"
+    phases = json.loads((tuned / CONFIG_FILE).read_text())["phases"]
+    assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]
+    assert (tuned / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
+    # without the snapshot the directory as it is now is read: the replacement's history
+    shutil.rmtree(second.parent / INIT_HISTORY_DIR)
+    export(second, tuned)
+    phases = json.loads((tuned / CONFIG_FILE).read_text())["phases"]
+    assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 9), (2, 3)]
 
 
 @pytest.mark.slow

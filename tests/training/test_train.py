@@ -9,6 +9,7 @@ import pytest
 from service.model import OnnxModel
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
 from training.export import export
+from training.lineage import INIT_HISTORY_DIR
 from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main
 
 from .fake_bop import OBJ_ID, write_fake_bop
@@ -70,6 +71,13 @@ def test_init_starts_a_wider_network_from_a_trained_one(tmp_path: Path) -> None:
     # another architecture (here the output layer) or a narrower one is refused, never silently reinitialised
     assert main([*wide_args, "--output", "softmax", "--out", str(tmp_path / "other")]) == 2
     assert main([*wide_args, "--fc-sizes", "128", "256", "--out", str(tmp_path / "narrower")]) == 2
+    # from an exported model directory: the run keeps a copy of that directory's history
+    model_dir = tmp_path / "models" / "narrow"
+    export(tmp_path / "narrow" / CHECKPOINT_FILE, model_dir)
+    assert main([*_args(root, tmp_path / "tuned", 1), "--init", str(model_dir)]) == 0
+    snapshot = tmp_path / "tuned" / INIT_HISTORY_DIR
+    assert (snapshot / "config.json").read_text() == (model_dir / "config.json").read_text()
+    assert (snapshot / TRAIN_LOG).read_text() == (model_dir / TRAIN_LOG).read_text()
 
 
 @pytest.mark.slow
