@@ -4,9 +4,10 @@
 
 Prints the median wall-clock time of repeated requests (the first one, a warm-up, excluded) and the
 server's own ``timings_ms`` of the last request, for a request with a ``region`` (the pose stage only)
-and one with detection in the loop; each for the paper's single pass (corners weighted alike) and for the
-service's default, the calibrated rescaled pass with the corners weighted by depth rank (``PATCHPOSE_RESCALE``,
-``PATCHPOSE_WEIGHTED_PNP``, for models that carry the calibrations), with their ratio from the same run.
+and one with detection in the loop; each for the paper's single pass (corners weighted alike, the best detection)
+and for the service's default, the calibrated rescaled pass with the corners weighted by depth rank and the three
+best detections ranked by pose score (``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the
+calibrations, ``PATCHPOSE_DETECT_CANDIDATES``), with their ratio from the same run.
 """
 
 from __future__ import annotations
@@ -47,16 +48,17 @@ def main() -> None:
     image = args.image.read_bytes()
     base = {"objects": args.object, "seed": "0"}
     medians: dict[tuple[str, bool], float] = {}
-    for rescale in (False, True):
-        settings = Settings(models_dir=args.models, rescale=rescale, weighted_pnp=rescale)
+    paper = Settings(models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1)
+    for default in (False, True):
+        settings = Settings(models_dir=args.models) if default else paper
         with TestClient(create_app(settings)) as client:
             while client.get("/health/ready").status_code != 200:
                 time.sleep(0.2)
             for name, data in (("region", {**base, "region": args.region}), ("detection", base)):
-                medians[name, rescale], timings = measure(client, image, data, args.repeats)
+                medians[name, default], timings = measure(client, image, data, args.repeats)
                 stages = ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
-                label = f"{name} {'default' if rescale else 'single'}"
-                print(f"{label:18s} p50 {medians[name, rescale]:.0f} ms  ({stages})")
+                label = f"{name} {'default' if default else 'single'}"
+                print(f"{label:18s} p50 {medians[name, default]:.0f} ms  ({stages})")
     for name in ("region", "detection"):
         print(f"{name}: default / single pass = {medians[name, True] / medians[name, False]:.2f}")
 

@@ -110,6 +110,7 @@ class ModelRegistry:
                     max_instances=s.default_max_instances,
                     rescale=s.rescale,
                     weighted_pnp=s.weighted_pnp,
+                    detect_candidates=s.detect_candidates,
                 ).for_model(model.meta)
                 served[name] = ServedModel(model, batcher, PoseEstimator(model.meta, batcher, config))
                 log.info(

@@ -250,6 +250,10 @@ class EstimatorConfig:
         weighted_pnp: refine each ``"global"`` pose with the corners weighted by the model's calibrated corner
             noise (``ModelMetadata.corner_noise``, :mod:`service.corner_noise`); the model must carry it
             (:meth:`for_model` turns it off for one that does not).
+        detect_candidates: with detection, the best ``max(detect_candidates, max_instances)`` detections each get a
+            first-pass pose, and the ``max_instances`` poses of highest pose score are kept (``>= 1``; 1: the
+            paper, the detections of highest detection score). Background clutter can outscore the object in
+            detection, but its heatmaps do not agree on corners, so its pose score stays near 0.
     """
 
     num_patches: int = 64
@@ -268,6 +272,7 @@ class EstimatorConfig:
     hypothesis_nms_cells: int = 2
     rescale: bool = False
     weighted_pnp: bool = False
+    detect_candidates: int = 1
 
     def for_model(self, meta: ModelMetadata) -> EstimatorConfig:
         """This configuration for ``meta``'s network: ``rescale`` and ``weighted_pnp`` kept only where the model
@@ -283,7 +288,12 @@ class PoseEstimator:
     """Pose estimation for one object's network (``meta`` describes it, ``predict`` runs it)."""
 
     def __init__(self, meta: ModelMetadata, predict: Predict, config: EstimatorConfig = EstimatorConfig()) -> None:
-        if config.num_patches <= 0 or config.max_patches_per_call <= 0 or config.max_instances < 0:
+        if (
+            config.num_patches <= 0
+            or config.max_patches_per_call <= 0
+            or config.max_instances < 0
+            or config.detect_candidates < 1
+        ):
             raise ValueError(f"invalid estimator config {config}")
         self.meta = meta
         self.predict = predict
@@ -369,7 +379,8 @@ class PoseEstimator:
     ) -> tuple[list[PoseResult], Timings]:
         """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (default: the model's camera).
 
-        Detection picks the regions unless ``region`` is given; ``seed`` makes patch sampling (and
+        Detection picks the regions unless ``region`` is given (its best ``config.detect_candidates`` get a
+        pose each, the poses of highest score are kept, best first); ``seed`` makes patch sampling (and
         RANSAC) reproducible. Regions whose PnP fails are dropped, so the list may be empty.
         ``centres`` (N, 2) ``(x, y)`` px, lattice points inside the image, replace the ``num_patches``
         random centres in ``region`` (which it needs, to label the pose): a seam for sampling ablations
@@ -381,20 +392,19 @@ class PoseEstimator:
         timings = Timings()
         Km = request_K(K, self._K)
         n = self.config.num_patches if num_patches is None else num_patches
-        regions = (
-            [region]
-            if region is not None
-            else [d.region for d in self.detect(image_rgb, max_instances=max_instances, timings=timings)]
-        )
+        wanted = self.config.max_instances if max_instances is None else max_instances
+        if region is not None:
+            regions, candidates = [region], wanted
+        else:
+            candidates = max(wanted, self.config.detect_candidates)
+            regions = [d.region for d in self.detect(image_rgb, max_instances=candidates, timings=timings)]
         rng = np.random.default_rng(seed)
-        results = []
-        for reg in regions:
-            pose = self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given)
-            if pose is not None and self._rescale is not None:
-                pose = self._rescaled(self._rescale, image_rgb, Km, pose, n, rng, timings)
-            if pose is not None:
-                results.append(pose)
-        return results, timings
+        first = [p for reg in regions if (p := self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given))]
+        if candidates > wanted:
+            first = sorted(first, key=lambda p: -p.score)[:wanted]  # stable: detection order breaks ties
+        if self._rescale is None:
+            return first, timings
+        return [self._rescaled(self._rescale, image_rgb, Km, p, n, rng, timings) for p in first], timings
 
     def _pose_in_region(
         self,

@@ -51,6 +51,12 @@ class Settings(BaseSettings):
         description="refine each pose with the corners weighted by the model's calibrated corner noise "
         "(service.corner_noise), for models that carry it (patchpose calibrate); others weigh the corners alike",
     )
+    detect_candidates: int = Field(
+        default=3,
+        ge=1,
+        description="detections that each get a pose before the best max_instances by pose score are kept "
+        "(1: the paper, the best detection scores)",
+    )
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
 
     @model_validator(mode="after")

@@ -964,6 +964,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="refine each pose with the corners weighted by the model's calibrated corner noise, for models that "
         "carry it, as the service does (default); --no-weighted-pnp: the corners weigh alike (the paper)",
     )  # fmt: skip
+    p.add_argument(
+        "--detect-candidates", type=int, default=3, metavar="N",
+        help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
+        "service does (default 3); 1: the paper, the best detection score",
+    )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
@@ -986,6 +991,7 @@ def main(argv: list[str]) -> int:
             sampling="guided" if args.sampling == "guided" else "uniform",
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
+            detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,
         sampling="uniform" if args.sampling == "guided" else args.sampling,

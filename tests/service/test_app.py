@@ -262,3 +262,12 @@ def test_models_with_a_calibration_get_its_rule_unless_the_setting_disables_it(
         assert {m.name: getattr(m.metadata, field) for m in listed.models} == {"calibrated": cal, "plain": None}
         r = c.post("/pose", files={"image": ("a.png", image_png)}, data={"objects": "calibrated", "seed": "0"})
         assert r.status_code == 200, r.text
+
+
+@pytest.mark.parametrize("candidates", [1, 3])
+def test_the_detect_candidates_setting_reaches_every_served_estimator(tmp_path: Path, candidates: int) -> None:
+    build_fixture_model(tmp_path, name="a")
+    app = create_app(make_settings(tmp_path, detect_candidates=candidates))
+    with TestClient(app):
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        assert registry(app).require_ready()["a"].estimator.config.detect_candidates == candidates

@@ -179,6 +179,46 @@ def test_estimate_with_detection_in_the_loop(pose: tuple[NDArray, NDArray]) -> N
     assert timings.detect_ms > 0.0
 
 
+class ClutterOracle(Oracle):
+    """The oracle plus background clutter around ``clutter_xy``: patches within 40 px of it put ``gain`` x a
+    target's mass at corners scattered up to 30 px around it, a different scatter per patch (a hash of the centre),
+    so the clutter outscores the object in detection while its patches agree on no corner."""
+
+    def __init__(self, meta: ModelMetadata, R: NDArray, t: NDArray, clutter_xy: tuple[float, float]) -> None:
+        super().__init__(meta, R, t)
+        self.clutter_xy = np.asarray(clutter_xy, dtype=np.float64)
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        out = super().__call__(patches)
+        centres = patch_centres(patches, self.meta)
+        for i in np.flatnonzero(np.abs(centres - self.clutter_xy).max(axis=1) <= 40):
+            scatter = np.random.default_rng(int(centres[i, 0]) * 1000 + int(centres[i, 1])).uniform(-30, 30, (8, 2))
+            out[i] = 2.0 * target_heatmaps(centres[i : i + 1], self.clutter_xy + scatter, self.meta)[0]
+        return out
+
+
+def test_detection_candidates_are_ranked_by_pose_score(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    oracle = ClutterOracle(meta, R, t, clutter_xy=(140.0, 360.0))
+    paper = PoseEstimator(meta, oracle)
+    dets = paper.detect(coordinate_image(), max_instances=3)
+    assert len(dets) == 2
+    assert np.abs(np.asarray(dets[0].centre_xy) - oracle.clutter_xy).max() < 20  # the clutter scores first
+    assert np.abs(np.asarray(dets[1].centre_xy) - oracle.corners_xy.mean(axis=0)).max() < 20
+    (wrong,), _ = paper.estimate(coordinate_image(), seed=1)
+    assert wrong.region == dets[0].region
+    ranked = PoseEstimator(meta, oracle, EstimatorConfig(detect_candidates=3))
+    (best,), _ = ranked.estimate(coordinate_image(), seed=1)
+    assert best.region == dets[1].region
+    assert_pose_close(best, R, t)
+    assert best.score > 0.2 > 0.01 > wrong.score  # the clutter's patches agree on no corner
+    both, _ = ranked.estimate(coordinate_image(), seed=1, max_instances=2)
+    assert [p.region for p in both] == [dets[1].region, dets[0].region]  # best pose score first
+    given, _ = ranked.estimate(coordinate_image(), region=dets[0].region, seed=1)  # a given region is kept
+    assert [p.region for p in given] == [dets[0].region]
+
+
 def test_uniform_network_detects_nothing_and_returns_no_pose() -> None:
     est = PoseEstimator(linemod_meta(), uniform_predict)
     assert est.detect(coordinate_image()) == []
@@ -255,6 +295,8 @@ def test_invalid_configuration_and_inputs_are_rejected() -> None:
         PoseEstimator(meta, uniform_predict, EstimatorConfig(aggregation="nope"))
     with pytest.raises(ValueError, match="multiple"):
         PoseEstimator(meta, uniform_predict, EstimatorConfig(detect_stride_px=6))
+    with pytest.raises(ValueError, match="invalid estimator config"):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(detect_candidates=0))
     est = PoseEstimator(meta, uniform_predict)
     with pytest.raises(ValueError, match="uint8"):
         est.estimate(np.zeros((H, W), np.uint8))

@@ -32,6 +32,15 @@ def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     assert Settings(port=1).port == 1  # explicit arguments win over the environment
 
 
+def test_detect_candidates_default_to_three_and_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PATCHPOSE_DETECT_CANDIDATES", raising=False)
+    assert Settings().detect_candidates == 3
+    monkeypatch.setenv("PATCHPOSE_DETECT_CANDIDATES", "1")
+    assert Settings().detect_candidates == 1
+    with pytest.raises(ValidationError):
+        Settings(detect_candidates=0)
+
+
 def test_image_limits() -> None:
     assert Settings(max_image_bytes=10, max_image_pixels=20).image_limits() == ImageLimits(10, 20)
 

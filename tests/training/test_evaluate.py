@@ -403,6 +403,17 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
     assert load_models(tmp_path / "models", [], EstimatorConfig(weighted_pnp=weighted))[0].weighted is weighted
 
 
+@pytest.mark.parametrize(("flags", "candidates"), [([], 3), (["--detect-candidates", "1"], 1)])
+def test_patchpose_eval_ranks_three_detections_by_pose_score_unless_asked_not_to(
+    dataset: BopDataset, tmp_path: Path, flags: list[str], candidates: int
+) -> None:
+    build_fixture_model(tmp_path / "models")
+    out = tmp_path / "out"
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(out), "--limit", "1"]
+    assert main([*argv, "--num-patches", "16", "--no-progress", *flags]) == 0
+    assert json.loads((out / METRICS_FILE).read_text())["config"]["estimator"]["detect_candidates"] == candidates
+
+
 def test_corner_match_measures_against_the_closest_symmetric_ground_truth() -> None:
     corners = bbox_corners((-50.0, -35.0, -20.0), (50.0, 35.0, 20.0))
     pts = np.random.default_rng(0).uniform(-1, 1, (500, 3)) * [50.0, 35.0, 20.0]
