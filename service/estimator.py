@@ -251,9 +251,10 @@ class EstimatorConfig:
             noise (``ModelMetadata.corner_noise``, :mod:`service.corner_noise`); the model must carry it
             (:meth:`for_model` turns it off for one that does not).
         detect_candidates: with detection, the best ``max(detect_candidates, max_instances)`` detections each get a
-            first-pass pose, and the ``max_instances`` poses of highest pose score are kept (``>= 1``; 1: the
-            paper, the detections of highest detection score). Background clutter can outscore the object in
-            detection, but its heatmaps do not agree on corners, so its pose score stays near 0.
+            first-pass pose, and the ``max_instances`` poses of highest pose score are kept, best first (``>= 1``;
+            1 with one instance: the paper, the detection of highest detection score). Background clutter can
+            outscore the object in detection, but its heatmaps do not agree on corners, so its pose score stays
+            near 0.
     """
 
     num_patches: int = 64
@@ -380,7 +381,7 @@ class PoseEstimator:
         """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (default: the model's camera).
 
         Detection picks the regions unless ``region`` is given (its best ``config.detect_candidates`` get a
-        pose each, the poses of highest score are kept, best first); ``seed`` makes patch sampling (and
+        pose each, and the poses of highest pose score are kept, best first); ``seed`` makes patch sampling (and
         RANSAC) reproducible. Regions whose PnP fails are dropped, so the list may be empty.
         ``centres`` (N, 2) ``(x, y)`` px, lattice points inside the image, replace the ``num_patches``
         random centres in ``region`` (which it needs, to label the pose): a seam for sampling ablations
@@ -394,14 +395,15 @@ class PoseEstimator:
         n = self.config.num_patches if num_patches is None else num_patches
         wanted = self.config.max_instances if max_instances is None else max_instances
         if region is not None:
-            regions, candidates = [region], wanted
+            regions = [region]
         else:
             candidates = max(wanted, self.config.detect_candidates)
             regions = [d.region for d in self.detect(image_rgb, max_instances=candidates, timings=timings)]
         rng = np.random.default_rng(seed)
-        first = [p for reg in regions if (p := self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given))]
-        if candidates > wanted:
-            first = sorted(first, key=lambda p: -p.score)[:wanted]  # stable: detection order breaks ties
+        poses = (self._pose_in_region(image_rgb, Km, reg, n, rng, timings, given) for reg in regions)
+        first = [p for p in poses if p is not None]
+        if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
+            first = sorted(first, key=lambda p: -p.score)[:wanted]
         if self._rescale is None:
             return first, timings
         return [self._rescaled(self._rescale, image_rgb, Km, p, n, rng, timings) for p in first], timings
