@@ -251,8 +251,8 @@ def weighted_refinement(
         for _ in range(LM_TRIES):
             step = np.linalg.solve(H + damping * np.diag(np.diag(H)) + 1e-12 * np.eye(6), -g)
             r_new, J_new = residuals(p + step)
-            if float(r_new @ r_new) < cost:
-                p, r, J, cost, damping = p + step, r_new, J_new, float(r_new @ r_new), damping / 3.0
+            if (cost_new := float(r_new @ r_new)) < cost:
+                p, r, J, cost, damping = p + step, r_new, J_new, cost_new, damping / 3.0
                 break
             damping *= 10.0
         else:

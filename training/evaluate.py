@@ -54,6 +54,7 @@ from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfi
 from service.metadata import ModelMetadata
 from service.model import OnnxModel, find_model_files
 from service.sampling import NoLatticePointError, mask_centres
+from service.settings import Settings
 from training import metrics
 from training.bop import BopDataset, Frame, GtInstance
 from training.symmetry import object_symmetry
@@ -954,24 +955,28 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="detect with the object's patch network in DIR: needed by holistic baselines (or --gt-region); "
         "patch networks then share that detection",
     )  # fmt: skip
+    service = Settings.model_fields  # the service's defaults, so that eval measures what it serves
     p.add_argument(
-        "--rescale", action=argparse.BooleanOptionalAction, default=True,
+        "--rescale", action=argparse.BooleanOptionalAction, default=service["rescale"].default,
         help="re-estimate each pose with the object resized to its calibrated distance, for models that carry the "
         "calibration (patchpose calibrate), as the service does (default); --no-rescale: the paper's single pass",
     )  # fmt: skip
     p.add_argument(
-        "--weighted-pnp", action=argparse.BooleanOptionalAction, default=True,
+        "--weighted-pnp", action=argparse.BooleanOptionalAction, default=service["weighted_pnp"].default,
         help="refine each pose with the corners weighted by the model's calibrated corner noise, for models that "
         "carry it, as the service does (default); --no-weighted-pnp: the corners weigh alike (the paper)",
     )  # fmt: skip
     p.add_argument(
-        "--detect-candidates", type=int, default=3, metavar="N",
+        "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
         help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
-        "service does (default 3); 1: the paper, the best detection score",
+        "service does (default %(default)s); 1: the paper, the best detection score",
     )  # fmt: skip
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
-    return p.parse_args(list(argv))
+    args = p.parse_args(list(argv))
+    if args.detect_candidates < 1:
+        p.error(f"--detect-candidates must be at least 1, got {args.detect_candidates}")
+    return args
 
 
 def main(argv: list[str]) -> int:

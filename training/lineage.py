@@ -40,13 +40,18 @@ def training_phases(ckpt_path: Path, ckpt: Checkpoint) -> list[tuple[Path, Check
     return chain[::-1]
 
 
+def config_path(model_dir: Path) -> Path:
+    """The ``config.json`` of an exported model directory; :class:`LineageError` when it has none."""
+    path = Path(model_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise LineageError(f"the --init model directory {model_dir} has no {CONFIG_FILE}")
+    return path
+
+
 def history_files(model_dir: Path) -> list[Path]:
     """The files of an exported model directory that make up its history: ``config.json`` and its logs."""
-    model_dir = Path(model_dir)
-    if not (model_dir / CONFIG_FILE).is_file():
-        raise LineageError(f"the --init model directory {model_dir} has no {CONFIG_FILE}")
-    logs = [model_dir / log for log in RUN_LOGS] + sorted(model_dir.glob("phase*_*"))
-    return [model_dir / CONFIG_FILE] + [f for f in logs if f.is_file() and f.name.endswith(RUN_LOGS)]
+    logs = [Path(model_dir) / log for log in RUN_LOGS] + sorted(Path(model_dir).glob("phase*_*"))
+    return [config_path(model_dir)] + [f for f in logs if f.is_file() and f.name.endswith(RUN_LOGS)]
 
 
 def snapshot_history(model_dir: Path, run_dir: Path) -> Path:
@@ -65,8 +70,7 @@ def exported_history(model_dir: Path) -> tuple[list[dict[str, Any]], dict[str, s
     the logs map ``phase<k>_<log>`` to text: its own ``phase<k>_*`` files, and its ``train_log.csv`` /
     ``val_log.jsonl`` as those of its last phase.
     """
-    history_files(model_dir)  # raises when the directory has no config
-    config = json.loads((Path(model_dir) / CONFIG_FILE).read_text())
+    config = json.loads(config_path(model_dir).read_text())
     own = {"iterations": config["iterations"], "network": config["network"], "train": config["train"]}
     phases = [{**p, "phase": k} for k, p in enumerate(config.get("phases") or [own], start=1)]
     logs: dict[str, str] = {}

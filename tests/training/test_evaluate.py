@@ -412,6 +412,9 @@ def test_patchpose_eval_ranks_three_detections_by_pose_score_unless_asked_not_to
     argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(out), "--limit", "1"]
     assert main([*argv, "--num-patches", "16", "--no-progress", *flags]) == 0
     assert json.loads((out / METRICS_FILE).read_text())["config"]["estimator"]["detect_candidates"] == candidates
+    with pytest.raises(SystemExit) as refused:
+        main([*argv, "--detect-candidates", "0"])
+    assert refused.value.code == 2
 
 
 def test_corner_match_measures_against_the_closest_symmetric_ground_truth() -> None:
