@@ -22,7 +22,7 @@ from pydantic import BaseModel
 
 from service.batching import DynamicBatcher
 from service.errors import NotReadyError, UnknownObjectError, install_error_handler
-from service.estimator import EstimatorConfig, PoseEstimator
+from service.estimator import CalibrationMismatchError, EstimatorConfig, PoseEstimator
 from service.model import ModelLoadError, OnnxModel, find_model_files
 from service.routes import health, metrics, models, pose
 from service.schemas import PoseJSONRequest
@@ -111,12 +111,19 @@ class ModelRegistry:
                     rescale=s.rescale,
                     weighted_pnp=s.weighted_pnp,
                     detect_candidates=s.detect_candidates,
+                    aggregation=s.aggregation,
                 ).for_model(model.meta)
-                served[name] = ServedModel(model, batcher, PoseEstimator(model.meta, batcher, config))
+                try:
+                    estimator = PoseEstimator(model.meta, batcher, config)
+                except CalibrationMismatchError as exc:
+                    batcher.close()
+                    raise ModelLoadError(f"{path}: {exc}") from exc
+                served[name] = ServedModel(model, batcher, estimator)
                 log.info(
-                    "loaded %s from %s (rescaled pass: %s, weighted corners: %s)",
+                    "loaded %s from %s (aggregation: %s, rescaled pass: %s, weighted corners: %s)",
                     name,
                     path,
+                    config.aggregation,
                     "on" if config.rescale else "off",
                     "on" if config.weighted_pnp else "off",
                 )

@@ -114,6 +114,10 @@ class PredictOutputError(ValueError):
     """``predict`` returned heatmaps of the wrong shape or with non-finite values."""
 
 
+class CalibrationMismatchError(ValueError):
+    """A model's rescale or corner noise calibration was measured with another aggregation rule than the one run."""
+
+
 @dataclass(frozen=True)
 class Region:
     """An image region in pixels: top-left corner ``(x, y)`` and size ``w x h``."""
@@ -231,7 +235,8 @@ class EstimatorConfig:
         detect_threshold: on the smoothed normalised detection score (1 = no evidence).
         detect_sigma_cells: Gaussian smoothing of the detection score, in heatmap cells.
         max_instances: regions (and so poses) per image at most.
-        aggregation: name of a registered aggregation rule (``service.heatmaps.AGGREGATION_RULES``).
+        aggregation: name of a registered aggregation rule (``service.heatmaps.AGGREGATION_RULES``); the model's
+            rescale and corner noise calibrations, where used, must have been measured with it.
         max_patches_per_call: largest batch handed to ``predict`` during detection.
         pnp: PnP / RANSAC settings.
         pose_rule: ``"global"`` (each corner's global maximum) or ``"multi"`` (local maxima), see the
@@ -319,6 +324,13 @@ class PoseEstimator:
         if config.weighted_pnp and meta.corner_noise is None:
             raise ValueError(f"model {meta.name!r} carries no corner noise calibration (run patchpose calibrate)")
         self._noise = meta.corner_noise if config.weighted_pnp else None
+        for what, cal in (("rescale", self._rescale), ("corner noise", self._noise)):
+            if cal is not None and cal.aggregation != config.aggregation:
+                raise CalibrationMismatchError(
+                    f"model {meta.name!r}'s {what} calibration was measured with the {cal.aggregation!r} "
+                    f"aggregation, not {config.aggregation!r}: calibrate it for that rule "
+                    f"(patchpose calibrate --aggregation {config.aggregation})"
+                )
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()

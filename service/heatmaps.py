@@ -19,6 +19,15 @@ by an *aggregation rule*, looked up by name in :data:`AGGREGATION_RULES`:
 * ``"trimmed"``: the per-cell symmetric trimmed mean: the ``t = floor(N * TRIM_FRACTION)`` lowest and
   ``t`` highest of the ``N`` values are dropped and the rest averaged (``t`` is capped so that at least
   one value is kept; ``N = 1`` returns that patch's value).
+* ``"proximity"``: a weighted mean in which patch ``n``'s heatmap of corner ``k`` counts with
+  ``w[n, k] = exp(-d^2 / (2 PROXIMITY_SIGMA_CELLS^2))``, ``d`` the distance (cells) of that heatmap's own
+  maximum from the patch centre cell (:func:`proximity_weights`). A patch locates the corners it sees
+  nearby sharply and the far ones with a guessed object size (the least-squares network answers with the
+  sizes it saw most, so its far corners land too close to it, the box shrunk and pushed away); the
+  weights let each corner be decided by the patches that place it nearby. The weight of a patch is the
+  same on every cell, so a uniform map (a patch that sees nothing) still adds only a constant over the
+  cells it covers, as under the mean. Each channel is divided by its total weight ``sum_n w[n, k]`` (the canvas
+  stays in "probability per cell" units).
 
 The two robust rules read a cell a patch's heatmap does not cover as "no information" from that
 patch, i.e. the patch contributes the **uniform value** ``u = 1 / (h w)`` there (the training target
@@ -223,9 +232,41 @@ def aggregate_trimmed(
     return stack[t : n - t].mean(axis=0, dtype=np.float32)
 
 
+PROXIMITY_SIGMA_CELLS = 10.0
+"""Width (heatmap cells) of the ``"proximity"`` rule's weight: 40 px on the bundled models' 4 px cells."""
+
+
+def proximity_weights(
+    heatmaps: NDArray[np.floating], sigma_cells: float = PROXIMITY_SIGMA_CELLS
+) -> NDArray[np.float32]:
+    """``(N, K)`` weights ``exp(-d^2 / (2 sigma^2))`` of heatmaps ``(N, K, h, w)``, ``d`` the distance in cells of
+    each heatmap's maximum (its first, for ties) from the centre cell ``(h // 2, w // 2)``."""
+    if heatmaps.ndim != 4:
+        raise ValueError(f"expected heatmaps (N, K, h, w), got shape {heatmaps.shape}")
+    if not sigma_cells > 0:
+        raise ValueError(f"sigma_cells must be positive, got {sigma_cells}")
+    n, k, h, w = heatmaps.shape
+    flat = np.asarray(heatmaps).reshape(n, k, h * w).argmax(axis=-1)
+    d2 = (flat // w - h // 2) ** 2 + (flat % w - w // 2) ** 2
+    return np.exp(-d2 / (2.0 * sigma_cells**2)).astype(np.float32)
+
+
+def aggregate_proximity(
+    heatmaps: NDArray[np.float32], placement: NDArray[np.int64], canvas_shape: tuple[int, int]
+) -> NDArray[np.float32]:
+    """The ``"proximity"`` rule: ``sum_n w[n, k] h_n,k / sum_n w[n, k]`` with :func:`proximity_weights`, ``N >= 1``."""
+    if len(heatmaps) == 0:
+        raise ValueError("the weighted mean of no heatmaps is undefined")
+    weights = proximity_weights(heatmaps)
+    out = accumulate_sum(heatmaps * weights[:, :, None, None], placement, canvas_shape)
+    out /= np.maximum(weights.sum(axis=0), np.finfo(np.float32).tiny)[:, None, None]
+    return out
+
+
 AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType(
     {
         "mean": aggregate_mean,
+        "proximity": aggregate_proximity,
         "geometric": aggregate_geometric,
         "median": aggregate_median,
         "trimmed": aggregate_trimmed,

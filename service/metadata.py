@@ -78,6 +78,9 @@ class RescaleCalibration(BaseModel):
     max_zoom: float = Field(default=2.0, ge=1.0, description="the zoom factor is clipped to [1/max_zoom, max_zoom]")
     measured_on: str = Field(description="dataset and split the bias was measured on")
     n_images: int = Field(gt=0, description="poses the median was taken over")
+    aggregation: str = Field(
+        default="mean", description="heatmap aggregation rule it was measured with (files before this field: mean)"
+    )
 
 
 class CornerNoise(BaseModel):
@@ -92,6 +95,9 @@ class CornerNoise(BaseModel):
     )
     measured_on: str = Field(description="dataset and split the errors were measured on")
     n_poses: int = Field(gt=0, description="poses the medians were taken over")
+    aggregation: str = Field(
+        default="mean", description="heatmap aggregation rule it was measured with (files before this field: mean)"
+    )
 
     @field_validator("median_error_px")
     @classmethod

@@ -9,11 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.batching import BatchingConfig
 from service.decode import ImageLimits
+from service.heatmaps import AGGREGATION_RULES
 
 ENV_PREFIX = "PATCHPOSE_"
 
@@ -57,7 +58,19 @@ class Settings(BaseSettings):
         description="detections that each get a pose before the best max_instances by pose score are kept "
         "(1: the paper, the best detection scores)",
     )
+    aggregation: str = Field(
+        default="mean",
+        description="heatmap aggregation rule (service.heatmaps); a model's rescale and corner noise calibrations "
+        "must have been measured with it (patchpose calibrate --aggregation)",
+    )
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
+
+    @field_validator("aggregation")
+    @classmethod
+    def _known_rule(cls, v: str) -> str:
+        if v not in AGGREGATION_RULES:
+            raise ValueError(f"unknown aggregation rule {v!r}; known: {sorted(AGGREGATION_RULES)}")
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:

@@ -12,6 +12,9 @@ validation split, never the test split the model is reported on) and measures, i
 2. the **depth bias**: the median over the poses of ``|t_est| / |t_gt| - 1`` with the corners weighted by
    that noise model, as the service runs (:class:`service.metadata.RescaleCalibration`).
 
+Both depend on the heatmap aggregation rule (``--aggregation``, default: the service's); each records the
+rule, and an estimator running another rule refuses them.
+
 Both are written into the model's ``metadata_props`` (the rest of the file is unchanged), and the measured
 numbers, with the single-pass and the unweighted estimators' for comparison, to ``rescale.json`` beside it.
 
@@ -37,8 +40,10 @@ import numpy as np
 
 from service.corner_noise import median_error_by_rank
 from service.estimator import EstimatorConfig, PoseEstimator
+from service.heatmaps import AGGREGATION_RULES
 from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
+from service.settings import Settings
 from training.bop import BopDataset
 from training.evaluate import corner_match, gt_region_poses, model_points, symmetry_transforms
 from training.export import CONFIG_FILE, write_metadata
@@ -134,8 +139,10 @@ def calibrate(
     seed: int = 0,
     limit: int | None = None,
     progress: bool = True,
+    aggregation: str = "mean",
 ) -> dict[str, Any]:
-    """Measure and store the calibration of ``model_dir/model.onnx`` (module docstring); returns the report."""
+    """Measure and store the calibration of ``model_dir/model.onnx`` (module docstring) for the heatmap
+    ``aggregation`` rule; returns the report."""
     path = model_dir / MODEL_FILE
     if not path.is_file():
         raise CalibrationError(f"no {MODEL_FILE} in {model_dir}")
@@ -146,23 +153,33 @@ def calibrate(
     dataset = BopDataset(dataset_root, split)
     measured_on = f"{dataset_root.name}/{split}"
     zero = RescaleCalibration(
-        distance_mm=distance, passes=passes, depth_bias=0.0, max_zoom=max_zoom, measured_on=measured_on, n_images=1
+        distance_mm=distance,
+        passes=passes,
+        depth_bias=0.0,
+        max_zoom=max_zoom,
+        measured_on=measured_on,
+        n_images=1,
+        aggregation=aggregation,
     )
     unbiased = with_calibration(model.meta, zero, None)
 
     def errors(meta: ModelMetadata, config: EstimatorConfig) -> PoseErrors:
         return pose_errors(PoseEstimator(meta, model.predict, config), dataset, num_patches, seed, limit, progress)
 
-    single = errors(unbiased, EstimatorConfig())
-    rescaled = errors(unbiased, EstimatorConfig(rescale=True))
+    single = errors(unbiased, EstimatorConfig(aggregation=aggregation))
+    rescaled = errors(unbiased, EstimatorConfig(aggregation=aggregation, rescale=True))
     if not rescaled.relative:
         raise CalibrationError(f"no pose on {measured_on}: nothing to calibrate")
     noise = CornerNoise(
         median_error_px=tuple(float(e) for e in median_error_by_rank(rescaled.corner_px, rescaled.ranks)),
         measured_on=measured_on,
         n_poses=len(rescaled.corner_px),
+        aggregation=aggregation,
     )
-    weighted = errors(with_calibration(model.meta, zero, noise), EstimatorConfig(rescale=True, weighted_pnp=True))
+    weighted = errors(
+        with_calibration(model.meta, zero, noise),
+        EstimatorConfig(aggregation=aggregation, rescale=True, weighted_pnp=True),
+    )
     if not weighted.relative:
         raise CalibrationError(f"no pose on {measured_on} with the corners weighted: nothing to calibrate")
     rescale = zero.model_copy(
@@ -196,6 +213,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--num-patches", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--limit", type=int, default=None, help="at most N frames")
+    default = Settings.model_fields["aggregation"].default  # the service's rule, so that it finds its calibration
+    p.add_argument(
+        "--aggregation",
+        default=default,
+        choices=sorted(AGGREGATION_RULES),
+        help=f"heatmap aggregation rule to calibrate for (default: the service's, {default})",
+    )
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(list(argv))
 
@@ -214,6 +238,7 @@ def main(argv: list[str]) -> int:
             args.seed,
             args.limit,
             not args.no_progress,
+            args.aggregation,
         )
     except CalibrationError as exc:
         print(f"patchpose calibrate: {exc}", file=sys.stderr)

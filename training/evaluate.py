@@ -47,7 +47,16 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from service.corner_noise import depth_ranks
-from service.estimator import POSE_RULES, Estimator, EstimatorConfig, PoseEstimator, PoseResult, Region, Timings
+from service.estimator import (
+    POSE_RULES,
+    CalibrationMismatchError,
+    Estimator,
+    EstimatorConfig,
+    PoseEstimator,
+    PoseResult,
+    Region,
+    Timings,
+)
 from service.geometry import project, rotation_angle_deg
 from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
@@ -878,7 +887,10 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
     (see :func:`load_models`)."""
     if model.meta.family == "patch-heatmap":
         own_config = config.for_model(model.meta)
-        own = PoseEstimator(model.meta, model.predict, own_config)
+        try:
+            own = PoseEstimator(model.meta, model.predict, own_config)
+        except CalibrationMismatchError as exc:
+            raise EvaluationError(f"{exc}; or evaluate with --no-rescale --no-weighted-pnp") from exc
         estimator: Estimator = own if detector is None else DetectedBy(own, detector, config.max_instances)
         return EvalModel(
             meta=model.meta, estimator=estimator, rescaled=own_config.rescale, weighted=own_config.weighted_pnp
@@ -931,11 +943,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--limit", type=int, default=None, help="at most N frames per object")
     p.add_argument("--gt-region", action="store_true", help="skip detection: use the ground-truth region")
     p.add_argument("--max-model-points", type=int, default=2000)
+    service = Settings.model_fields  # the service's defaults, so that eval measures what it serves
     p.add_argument(
         "--aggregation",
-        default=EstimatorConfig.aggregation,
+        default=service["aggregation"].default,
         choices=sorted(AGGREGATION_RULES),
-        help=f"heatmap aggregation rule (default: {EstimatorConfig.aggregation})",
+        help="heatmap aggregation rule, as the service runs (default: %(default)s); the rescaled pass and the "
+        "weighted corners need a calibration for it (patchpose calibrate --aggregation)",
     )
     p.add_argument(
         "--pose-rule",
@@ -955,7 +969,6 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="detect with the object's patch network in DIR: needed by holistic baselines (or --gt-region); "
         "patch networks then share that detection",
     )  # fmt: skip
-    service = Settings.model_fields  # the service's defaults, so that eval measures what it serves
     p.add_argument(
         "--rescale", action=argparse.BooleanOptionalAction, default=service["rescale"].default,
         help="re-estimate each pose with the object resized to its calibrated distance, for models that carry the "

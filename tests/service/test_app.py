@@ -104,9 +104,10 @@ def test_not_ready_while_models_load(models_dir: Path, monkeypatch: pytest.Monke
         assert c.get("/health/ready").status_code == 200
 
 
-@pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate", "baseline"])
+@pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate", "baseline", "calibrated for another rule"])
 def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None:
     build_fixture_model(tmp_path, "ape")
+    settings = make_settings(tmp_path, aggregation="mean")
     if problem == "corrupt":
         (tmp_path / "bad").mkdir()
         (tmp_path / "bad" / MODEL_FILE).write_bytes(b"garbage")
@@ -115,11 +116,14 @@ def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None
     elif problem == "duplicate":
         build_fixture_model(tmp_path / "x", "ape")
         (tmp_path / "x" / "ape").rename(tmp_path / "ape2")
-    else:
+    elif problem == "baseline":
         build_fixture_model(
             tmp_path, "ape_cpm", family="holistic-heatmap", input_size=32, heatmap_height=8, heatmap_width=8
         )
-    app = create_app(make_settings(tmp_path))
+    else:  # a corner noise measured with the median rule cannot weight the mean's corners
+        noise = CornerNoise(median_error_px=(4.0,) * 8, measured_on="x", n_poses=3, aggregation="median")
+        build_fixture_model(tmp_path, "cat", corner_noise=noise)
+    app = create_app(settings)
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
         assert c.get("/health/live").status_code == 200
@@ -132,6 +136,7 @@ def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None
             "empty": "no <name>/model.onnx",
             "duplicate": "also used",
             "baseline": "holistic-heatmap network (a benchmark baseline) is not served",
+            "calibrated for another rule": "measured with the 'median' aggregation, not 'mean'",
         }
         assert expected[problem] in body["error"]
         assert "patchpose_models_ready 0.0" in c.get("/metrics").text

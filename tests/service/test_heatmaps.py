@@ -10,6 +10,7 @@ from service.grid import Canvas, HeatmapGrid
 from service.heatmaps import (
     AGGREGATION_RULES,
     GEOMETRIC_FLOOR,
+    PROXIMITY_SIGMA_CELLS,
     TRIM_FRACTION,
     UnknownAggregationError,
     accumulate_sum,
@@ -17,11 +18,13 @@ from service.heatmaps import (
     aggregate_geometric,
     aggregate_mean,
     aggregate_median,
+    aggregate_proximity,
     aggregate_trimmed,
     find_peaks,
     gaussian_window_mass,
     get_aggregation,
     peak_mass,
+    proximity_weights,
     trim_count,
     uniform_filled_stack,
 )
@@ -87,11 +90,68 @@ def test_registry() -> None:
     assert get_aggregation("geometric") is aggregate_geometric
     assert get_aggregation("median") is aggregate_median
     assert get_aggregation("trimmed") is aggregate_trimmed
-    assert sorted(AGGREGATION_RULES) == ["geometric", "mean", "median", "trimmed"]
+    assert get_aggregation("proximity") is aggregate_proximity
+    assert sorted(AGGREGATION_RULES) == ["geometric", "mean", "median", "proximity", "trimmed"]
     with pytest.raises(UnknownAggregationError, match="trimmed"):
         get_aggregation("mode")
     with pytest.raises(TypeError):
         AGGREGATION_RULES["x"] = aggregate_mean  # type: ignore[index]
+
+
+def test_proximity_weights_fall_with_the_distance_of_each_maps_own_peak() -> None:
+    hm = np.zeros((3, 2, 65, 65), np.float32)
+    hm[0, :, 32, 32] = 1.0  # both corners at the patch centre
+    hm[1, 0, 32, 42] = 1.0  # 10 cells right
+    hm[1, 1, 26, 24] = 1.0  # 6 up, 8 left: also 10 cells
+    hm[2, 0, 0, 0] = 1.0  # the far corner of the map
+    hm[2, 1] = 0.5  # flat: the first cell is its maximum
+    w = proximity_weights(hm)
+    assert w.shape == (3, 2)
+    assert w.dtype == np.float32
+    np.testing.assert_allclose(w[0], 1.0)
+    np.testing.assert_allclose(w[1], np.exp(-100 / (2 * PROXIMITY_SIGMA_CELLS**2)), rtol=1e-6)
+    np.testing.assert_allclose(w[2], np.exp(-2 * 32**2 / (2 * PROXIMITY_SIGMA_CELLS**2)), rtol=1e-5)
+    np.testing.assert_allclose(proximity_weights(hm, sigma_cells=5.0)[1], np.exp(-100 / 50), rtol=1e-6)
+    with pytest.raises(ValueError, match="positive"):
+        proximity_weights(hm, sigma_cells=0.0)
+    with pytest.raises(ValueError, match="expected heatmaps"):
+        proximity_weights(hm[0])
+
+
+def test_proximity_lets_the_patches_near_a_corner_decide_it() -> None:
+    # one patch sees the corner next to it (cell A, 2 cells from its centre); two patches far away place it,
+    # less sharply, on cell B (30 cells from them): the mean follows the majority's summed mass, proximity the
+    # near patch
+    u = 1.0 / (65 * 65)
+    hm = np.full((3, 1, 65, 65), u, np.float32)
+    hm[0, 0, 32, 34] = 0.5
+    hm[1:, 0, 32, 2] = 0.4
+    pl = np.array([[0, 0], [0, 60], [0, 60]])  # patches 1 and 2 sit 60 cells right of patch 0
+    shape = (65, 125)
+    a, b = (32, 34), (32, 62)
+    mean = aggregate("mean", hm, pl, shape)[0]
+    prox = aggregate("proximity", hm, pl, shape)[0]
+    assert np.unravel_index(mean.argmax(), shape) == b
+    assert np.unravel_index(prox.argmax(), shape) == a
+    w = proximity_weights(hm)[:, 0]
+    want = naive_sum(hm * w[:, None, None, None], pl, shape)[0] / w.sum()
+    np.testing.assert_allclose(prox, want, rtol=1e-5, atol=1e-9)
+
+
+def test_proximity_is_the_mean_for_equally_near_peaks_and_ignores_uniform_patches() -> None:
+    rng = np.random.default_rng(3)
+    hm = (rng.random((6, 2, 9, 9)) * 0.01).astype(np.float32)
+    hm[:, :, 4, 6] = 1.0  # every peak 2 cells from the centre: equal weights
+    pl = rng.integers(0, 10, size=(6, 2))
+    np.testing.assert_allclose(aggregate_proximity(hm, pl, (20, 20)), aggregate_mean(hm, pl, (20, 20)), rtol=1e-5)
+    # a patch that sees nothing (the uniform map) adds a constant to its cells and moves no peak
+    more = np.concatenate([hm, np.full((4, 2, 9, 9), 1.0 / 81, np.float32)])
+    both = aggregate_proximity(more, np.concatenate([pl, np.zeros((4, 2), np.int64)]), (20, 20))
+    alone = aggregate_proximity(hm, pl, (20, 20))
+    for k in range(2):
+        assert both[k].argmax() == alone[k].argmax()
+    with pytest.raises(ValueError, match="undefined"):
+        aggregate_proximity(hm[:0], np.zeros((0, 2), np.int64), (20, 20))
 
 
 def naive_filled(hm: NDArray, placement: NDArray, shape: tuple[int, int]) -> NDArray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from service.geometry import CORNER_ORDER, bbox_corners, diameter
-from service.metadata import PREFIX, CornerNoise, MetadataError, ModelMetadata
+from service.metadata import PREFIX, CornerNoise, MetadataError, ModelMetadata, RescaleCalibration
 from tests.onnx_fixture import fixture_metadata
 
 
@@ -113,3 +113,13 @@ def test_a_corner_noise_model_round_trips_and_only_patch_models_carry_one() -> N
     props[PREFIX + "corner_noise"] = json.dumps(noise.model_dump())
     with pytest.raises(MetadataError, match="corner_noise"):
         ModelMetadata.from_props(props)
+
+
+def test_calibrations_say_their_aggregation_rule_and_older_files_mean_the_mean() -> None:
+    noise = CornerNoise(median_error_px=(4.0,) * 8, measured_on="box/val", n_poses=40, aggregation="proximity")
+    meta = linemod_meta().model_copy(update={"corner_noise": noise})
+    assert ModelMetadata.from_props(meta.to_props()).corner_noise.aggregation == "proximity"  # type: ignore[union-attr]
+    older = {"median_error_px": [4.0] * 8, "measured_on": "box/val", "n_poses": 40}  # written before the field
+    assert CornerNoise.model_validate(older).aggregation == "mean"
+    rescale = {"distance_mm": 990.0, "passes": 1, "depth_bias": 0.02, "measured_on": "box/calib", "n_images": 9}
+    assert RescaleCalibration.model_validate(rescale).aggregation == "mean"

@@ -41,6 +41,13 @@ def test_detect_candidates_default_to_three_and_come_from_the_environment(monkey
         Settings(detect_candidates=0)
 
 
+def test_aggregation_comes_from_the_environment_and_must_be_a_registered_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PATCHPOSE_AGGREGATION", "median")
+    assert Settings().aggregation == "median"
+    with pytest.raises(ValidationError, match="unknown aggregation rule 'mode'"):
+        Settings(aggregation="mode")
+
+
 def test_image_limits() -> None:
     assert Settings(max_image_bytes=10, max_image_pixels=20).image_limits() == ImageLimits(10, 20)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.estimator import EstimatorConfig, PoseEstimator
+from service.estimator import CalibrationMismatchError, EstimatorConfig, PoseEstimator
 from service.model import MODEL_FILE, OnnxModel
 from tests.onnx_fixture import build_fixture_model
 from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
@@ -73,3 +73,23 @@ def test_calibrate_without_a_distance_or_a_model_is_an_error(
     assert "--distance" in capsys.readouterr().err
     assert main(["--model", str(tmp_path / "none"), *argv]) == 2
     assert OnnxModel.load(bare / MODEL_FILE).meta.rescale is None
+
+
+def test_calibrate_for_another_aggregation_rule_records_it_and_other_rules_refuse_the_calibration(
+    model_dir: Path, tmp_path: Path
+) -> None:
+    dataset = write_tiny_bop(tmp_path / "bop")
+    argv = ["--model", str(model_dir), "--dataset", str(dataset.root), "--split", "test", "--num-patches", "16"]
+    assert main([*argv, "--aggregation", "proximity", "--no-progress"]) == 0
+    model = OnnxModel.load(model_dir / MODEL_FILE)
+    assert model.meta.rescale is not None
+    assert model.meta.corner_noise is not None
+    assert model.meta.rescale.aggregation == model.meta.corner_noise.aggregation == "proximity"
+    for config in (EstimatorConfig(rescale=True), EstimatorConfig(weighted_pnp=True)):  # the mean's
+        with pytest.raises(CalibrationMismatchError, match="'proximity' aggregation, not 'mean'"):
+            PoseEstimator(model.meta, model.predict, config)
+    PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=False, weighted_pnp=False))  # uncalibrated: fine
+    calibrated = EstimatorConfig(aggregation="proximity", rescale=True, weighted_pnp=True)
+    est = PoseEstimator(model.meta, model.predict, calibrated)
+    after = pose_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
+    assert abs(float(np.median(after.relative))) < 1e-9  # unbiased under the rule it was calibrated for

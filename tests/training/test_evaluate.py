@@ -417,6 +417,20 @@ def test_patchpose_eval_ranks_three_detections_by_pose_score_unless_asked_not_to
     assert refused.value.code == 2
 
 
+def test_patchpose_eval_refuses_a_calibration_measured_with_another_aggregation_rule(
+    dataset: BopDataset, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    noise = CornerNoise(median_error_px=(4.0,) * 8, measured_on="x", n_poses=4, aggregation="median")
+    build_fixture_model(tmp_path / "models", corner_noise=noise)
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--limit", "1", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "a"), "--aggregation", "mean"]) == 2
+    err = capsys.readouterr().err
+    assert "measured with the 'median' aggregation, not 'mean'" in err
+    assert "patchpose calibrate --aggregation mean); or evaluate with --no-rescale --no-weighted-pnp" in err
+    assert main([*argv, "--out", str(tmp_path / "b"), "--aggregation", "median"]) == 0
+    assert main([*argv, "--out", str(tmp_path / "c"), "--aggregation", "mean", "--no-weighted-pnp"]) == 0
+
+
 def test_corner_match_measures_against_the_closest_symmetric_ground_truth() -> None:
     corners = bbox_corners((-50.0, -35.0, -20.0), (50.0, 35.0, 20.0))
     pts = np.random.default_rng(0).uniform(-1, 1, (500, 3)) * [50.0, 35.0, 20.0]
