@@ -10,6 +10,11 @@ run label::
 
 It is the diagnosis behind the rescaled pass (``service/rescale.py``): a single pass of the bundled models
 overestimates ``|t|`` more the nearer the object is.
+
+Beside each run's AD{D|I} < 10 % rate (ADI for symmetric objects, over the matched poses) it prints the rate the
+same poses would reach with their translation rescaled to the true distance (``t * |t_gt| / |t_est|``: the same
+rotation and viewing ray): what is left of the 3D error once the distance is right. For the bundled models it is
+0.98-1.00 on unoccluded renders: their AD{D|I} misses are distance errors.
 """
 
 from __future__ import annotations
@@ -28,22 +33,32 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from training.bop import BopDataset
-from training.evaluate import RESULTS_FILE
-from training.metrics import relative_depth_error
+from training.evaluate import RESULTS_FILE, model_points
+from training.metrics import adi_or_add, relative_depth_error
+
+ADD_THRESHOLD = 0.1
+"""AD{D|I} threshold, fraction of the object's diameter."""
+MAX_MODEL_POINTS = 2000
 
 BIN_EDGES_MM = (0.0, 650.0, 760.0, 870.0, 1e9)
 
 
 @dataclass(frozen=True)
 class DepthErrors:
-    """True distances ``|t_gt|`` (N,) mm and relative errors ``|t_est| / |t_gt| - 1`` (N,) of one run."""
+    """True distances ``|t_gt|`` (N,) mm and relative errors ``|t_est| / |t_gt| - 1`` (N,) of one run, and whether
+    each pose's AD{D|I} is below ``ADD_THRESHOLD`` of the diameter (N,) as estimated and with ``|t|`` made true."""
 
     distance_mm: NDArray[np.float64]
     relative: NDArray[np.float64]
+    add_ok: NDArray[np.bool_]
+    add_ok_true_distance: NDArray[np.bool_]
 
     def summary(self) -> dict[str, float]:
         q25, q50, q75 = np.percentile(self.relative, [25, 50, 75])
         out = {"n": float(len(self.relative)), "median": float(q50), "p25": float(q25), "p75": float(q75)}
+        out["median_abs"] = float(np.median(np.abs(self.relative)))
+        out["add_rate"] = float(self.add_ok.mean())
+        out["add_rate_true_distance"] = float(self.add_ok_true_distance.mean())
         out["corr_with_distance"] = float(np.corrcoef(self.relative, self.distance_mm)[0, 1])
         for lo, hi in itertools.pairwise(BIN_EDGES_MM):
             sel = (self.distance_mm >= lo) & (self.distance_mm < hi)
@@ -54,22 +69,33 @@ class DepthErrors:
 def depth_errors(results_csv: Path, dataset: BopDataset) -> DepthErrors:
     """The run's poses matched to the first ground-truth instance of their object in their frame."""
     truth = {
-        (f.scene_id, f.im_id, inst.obj_id): inst.t_m2c
+        (f.scene_id, f.im_id, inst.obj_id): inst
         for f in dataset.frames()
         for inst in reversed(f.instances)  # reversed: the first instance of an object wins
     }
-    dist, rel = [], []
+    points: dict[int, NDArray[np.float64]] = {}
+    dist, rel, ok, ok_true = [], [], [], []
     with Path(results_csv).open() as fh:
         for row in csv.DictReader(fh):
-            t_gt = truth.get((int(row["scene_id"]), int(row["im_id"]), int(row["obj_id"])))
-            if t_gt is None:
+            obj_id = int(row["obj_id"])
+            gt = truth.get((int(row["scene_id"]), int(row["im_id"]), obj_id))
+            if gt is None:
                 continue
+            if obj_id not in points:
+                points[obj_id] = model_points(dataset.model_path(obj_id), MAX_MODEL_POINTS)
+            info = dataset.models_info[obj_id]
+            symmetric = bool(info.symmetries_discrete or info.symmetries_continuous)
+            R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
             t = np.array([float(v) for v in row["t"].split()])
-            dist.append(float(np.linalg.norm(t_gt)))
-            rel.append(relative_depth_error(t, t_gt))
+            limit = ADD_THRESHOLD * info.diameter_mm
+            t_true = t * (np.linalg.norm(gt.t_m2c) / np.linalg.norm(t))
+            dist.append(float(np.linalg.norm(gt.t_m2c)))
+            rel.append(relative_depth_error(t, gt.t_m2c))
+            ok.append(adi_or_add(symmetric, R, t, gt.R_m2c, gt.t_m2c, points[obj_id]) < limit)
+            ok_true.append(adi_or_add(symmetric, R, t_true, gt.R_m2c, gt.t_m2c, points[obj_id]) < limit)
     if not rel:
         raise ValueError(f"{results_csv}: no pose matches the ground truth of {dataset.root}")
-    return DepthErrors(np.asarray(dist), np.asarray(rel))
+    return DepthErrors(np.asarray(dist), np.asarray(rel), np.asarray(ok), np.asarray(ok_true))
 
 
 def plot(runs: Sequence[tuple[str, DepthErrors]], out_png: Path) -> Path:
