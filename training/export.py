@@ -278,7 +278,7 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     export_onnx(ckpt, meta, onnx_path, opset)
     copy_run_files(mesh, ckpt_path, out_dir)
     for name, text in inherited_logs.items():
-        (out_dir / name).write_text(text)
+        (out_dir / name).write_text(text, newline="")  # verbatim, as exported_history read it
     for k, (path, phase) in enumerate(phases[:-1], start=len(inherited) + 1):
         copy_phase_logs(path, phase.iteration, out_dir, f"phase{k}_")
     config = export_config(ckpt, meta)

@@ -68,7 +68,8 @@ def exported_history(model_dir: Path) -> tuple[list[dict[str, Any]], dict[str, s
 
     The phases are its ``config.json``'s ``phases`` (renumbered from 1), or the directory itself as one phase;
     the logs map ``phase<k>_<log>`` to text: its own ``phase<k>_*`` files, and its ``train_log.csv`` /
-    ``val_log.jsonl`` as those of its last phase.
+    ``val_log.jsonl`` as those of its last phase, verbatim (line endings kept: a log appended to by a resumed
+    run on another system may mix them).
     """
     config = json.loads(config_path(model_dir).read_text())
     own = {"iterations": config["iterations"], "network": config["network"], "train": config["train"]}
@@ -77,9 +78,9 @@ def exported_history(model_dir: Path) -> tuple[list[dict[str, Any]], dict[str, s
     for log in RUN_LOGS:
         for k in range(1, len(phases)):
             if (f := Path(model_dir) / f"phase{k}_{log}").is_file():
-                logs[f.name] = f.read_text()
+                logs[f.name] = f.read_bytes().decode()
         if (f := Path(model_dir) / log).is_file():
-            logs[f"phase{len(phases)}_{log}"] = f.read_text()
+            logs[f"phase{len(phases)}_{log}"] = f.read_bytes().decode()
     return phases, logs
 
 

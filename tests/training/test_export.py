@@ -147,7 +147,7 @@ def test_a_fine_tune_of_an_exported_model_carries_that_model_s_phases(tmp_path: 
 @pytest.mark.slow
 def test_a_fine_tune_keeps_the_history_its_init_directory_had_when_it_started(tmp_path: Path) -> None:
     first = _checkpoint(tmp_path, "phase1", iteration=4)
-    (first.parent / "train_log.csv").write_text("iteration,loss\n4,0.5\n")
+    (first.parent / "train_log.csv").write_bytes(b"iteration,loss\n2,0.7\r\n4,0.5\r\n")  # resumed elsewhere: CRLF
     model = tmp_path / "models" / "fakebox"
     export(first, model)
     second = _checkpoint(tmp_path, "phase2", iteration=3, init=model)
@@ -160,7 +160,7 @@ def test_a_fine_tune_keeps_the_history_its_init_directory_had_when_it_started(tm
     tuned = tmp_path / "models" / "tuned"
     phases = json.loads((tuned / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]
-    assert (tuned / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
+    assert (tuned / "phase1_train_log.csv").read_bytes() == b"iteration,loss\n2,0.7\r\n4,0.5\r\n"  # verbatim
     # without the snapshot the directory as it is now is read: the replacement's history
     shutil.rmtree(second.parent / INIT_HISTORY_DIR)
     export(second, tuned)
