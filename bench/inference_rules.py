@@ -2,8 +2,8 @@
 
 Each *variant* is the service's estimator with some run-time rules changed (no retraining):
 
-* ``mean`` (the paper, the default), ``median``, ``trimmed``, ``geometric``: the heatmap aggregation rule
-  (:data:`service.heatmaps.AGGREGATION_RULES`);
+* ``mean`` (the paper, the default), ``median``, ``trimmed``, ``geometric``, ``proximity``: the heatmap
+  aggregation rule (:data:`service.heatmaps.AGGREGATION_RULES`), each in the paper's single pass;
 * ``multi``: the pose from each corner's best local maxima (``EstimatorConfig.pose_rule = "multi"``);
 * ``guided``: half the patches uniform, half where the first half found the object
   (``EstimatorConfig.sampling = "guided"``);
@@ -57,6 +57,7 @@ VARIANTS: Mapping[str, Mapping[str, Any]] = {
     "median": {"aggregation": "median"},
     "trimmed": {"aggregation": "trimmed"},
     "geometric": {"aggregation": "geometric"},
+    "proximity": {"aggregation": "proximity"},
     "multi": {"pose_rule": "multi"},
     "guided": {"sampling": "guided"},
     "rescale": {"rescale": True},

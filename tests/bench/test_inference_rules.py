@@ -31,6 +31,7 @@ def test_variants_change_only_their_fields() -> None:
     assert bench.estimator_config("multi") == replace(EstimatorConfig(), pose_rule="multi")
     assert bench.estimator_config("guided").sampling == "guided"
     assert bench.estimator_config("median").aggregation == "median"
+    assert bench.estimator_config("proximity") == replace(EstimatorConfig(), aggregation="proximity")
     with pytest.raises(KeyError, match="unknown variant"):
         bench.estimator_config("best")
     assert bench.split_names(["shapes", "objects"], ["0", "40-60"]) == [
