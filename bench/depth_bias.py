@@ -14,7 +14,7 @@ overestimates ``|t|`` more the nearer the object is.
 Beside each run's AD{D|I} < 10 % rate (ADI for symmetric objects, over the matched poses) it prints the rate the
 same poses would reach with their translation rescaled to the true distance (``t * |t_gt| / |t_est|``: the same
 rotation and viewing ray): what is left of the 3D error once the distance is right. For the bundled models it is
-0.98-1.00 on unoccluded renders: their AD{D|I} misses are distance errors.
+0.94-0.99 on their unoccluded test renders (against 0.11-0.48 as estimated): their AD{D|I} misses are distance errors.
 """
 
 from __future__ import annotations

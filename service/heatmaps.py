@@ -266,10 +266,10 @@ def aggregate_proximity(
 AGGREGATION_RULES: Mapping[str, AggregationRule] = MappingProxyType(
     {
         "mean": aggregate_mean,
-        "proximity": aggregate_proximity,
         "geometric": aggregate_geometric,
         "median": aggregate_median,
         "trimmed": aggregate_trimmed,
+        "proximity": aggregate_proximity,
     }
 )
 """Registered aggregation rules by name (read-only; add new rules here)."""
