@@ -14,7 +14,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.batching import BatchingConfig
 from service.decode import ImageLimits
-from service.heatmaps import AGGREGATION_RULES
+from service.heatmaps import UnknownAggregationError, get_aggregation
 
 ENV_PREFIX = "PATCHPOSE_"
 
@@ -68,8 +68,10 @@ class Settings(BaseSettings):
     @field_validator("aggregation")
     @classmethod
     def _known_rule(cls, v: str) -> str:
-        if v not in AGGREGATION_RULES:
-            raise ValueError(f"unknown aggregation rule {v!r}; known: {sorted(AGGREGATION_RULES)}")
+        try:
+            get_aggregation(v)
+        except UnknownAggregationError as exc:
+            raise ValueError(exc.args[0]) from None
         return v
 
     @model_validator(mode="after")
