@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from training.bop import BopDataset
 from training.evaluate import RESULTS_FILE, model_points
 from training.metrics import adi_or_add, relative_depth_error
+from training.symmetry import object_symmetry
 
 ADD_THRESHOLD = 0.1
 """AD{D|I} threshold, fraction of the object's diameter."""
@@ -84,7 +85,7 @@ def depth_errors(results_csv: Path, dataset: BopDataset) -> DepthErrors:
             if obj_id not in points:
                 points[obj_id] = model_points(dataset.model_path(obj_id), MAX_MODEL_POINTS)
             info = dataset.models_info[obj_id]
-            symmetric = bool(info.symmetries_discrete or info.symmetries_continuous)
+            symmetric = object_symmetry(info).kind != "none"  # as the exported metadata's symmetry says
             R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
             t = np.array([float(v) for v in row["t"].split()])
             limit = ADD_THRESHOLD * info.diameter_mm

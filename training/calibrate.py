@@ -32,7 +32,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -166,8 +166,9 @@ def calibrate(
     def errors(meta: ModelMetadata, config: EstimatorConfig) -> PoseErrors:
         return pose_errors(PoseEstimator(meta, model.predict, config), dataset, num_patches, seed, limit, progress)
 
-    single = errors(unbiased, EstimatorConfig(aggregation=aggregation))
-    rescaled = errors(unbiased, EstimatorConfig(aggregation=aggregation, rescale=True))
+    single_pass = EstimatorConfig(aggregation=aggregation)
+    single = errors(unbiased, single_pass)
+    rescaled = errors(unbiased, replace(single_pass, rescale=True))
     if not rescaled.relative:
         raise CalibrationError(f"no pose on {measured_on}: nothing to calibrate")
     noise = CornerNoise(
@@ -176,10 +177,7 @@ def calibrate(
         n_poses=len(rescaled.corner_px),
         aggregation=aggregation,
     )
-    weighted = errors(
-        with_calibration(model.meta, zero, noise),
-        EstimatorConfig(aggregation=aggregation, rescale=True, weighted_pnp=True),
-    )
+    weighted = errors(with_calibration(model.meta, zero, noise), replace(single_pass, rescale=True, weighted_pnp=True))
     if not weighted.relative:
         raise CalibrationError(f"no pose on {measured_on} with the corners weighted: nothing to calibrate")
     rescale = zero.model_copy(

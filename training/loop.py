@@ -262,7 +262,7 @@ def run_loop(
         truncate_logs(run_dir, start)
         new_log = not (run_dir / TRAIN_LOG).is_file()
         log_file = (run_dir / TRAIN_LOG).open("a", newline="")
-        log = csv.writer(log_file)
+        log = csv.writer(log_file, lineterminator="\n")  # as logs_up_to rewrites it on a resume
         if new_log:
             log.writerow(LOG_FIELDS)
     bar = tqdm(

@@ -1,4 +1,5 @@
 import csv
+import io
 import itertools
 import json
 from pathlib import Path
@@ -53,6 +54,9 @@ def test_train_writes_checkpoint_logs_and_resumes(tmp_path: Path) -> None:
     assert main([*_args(root, out, 5), "--resume"]) == 0
     resumed = load_checkpoint(out / CHECKPOINT_FILE)
     assert resumed.iteration == 5
+    log = (out / TRAIN_LOG).read_bytes()  # one line ending before and after the resume (truncation rewrites with \n)
+    assert b"\r" not in log
+    assert [r["iteration"] for r in csv.DictReader(io.StringIO(log.decode()))] == ["3", "5"]  # each run's last
     assert any(not np.array_equal(resumed.model[k], ckpt.model[k]) for k in ckpt.model)
 
 
