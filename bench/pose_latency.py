@@ -4,10 +4,12 @@
 
 Prints the median wall-clock time of repeated requests (the first one, a warm-up, excluded) and the
 server's own ``timings_ms`` of the last request, for a request with a ``region`` (the pose stage only)
-and one with detection in the loop; each for the paper's single pass (corners weighted alike, the best detection)
-and for the service's default, the calibrated rescaled pass with the corners weighted by depth rank and the three
-best detections ranked by pose score (``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the
-calibrations, ``PATCHPOSE_DETECT_CANDIDATES``), with their ratio from the same run.
+and one with detection in the loop; each for the paper's single pass (corners weighted alike, the best detection,
+no refinement) and for the service's default, the calibrated rescaled pass with the corners weighted by depth rank,
+the three best detections ranked by pose score and the silhouette refinement of the translation
+(``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the calibrations,
+``PATCHPOSE_DETECT_CANDIDATES``, ``PATCHPOSE_REFINE`` for models that ship their mesh), with their ratio from the
+same run.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def main() -> None:
     image = args.image.read_bytes()
     base = {"objects": args.object, "seed": "0"}
     medians: dict[tuple[str, bool], float] = {}
-    paper = Settings(models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1)
+    paper = Settings(models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1, refine=False)
     for default in (False, True):
         settings = Settings(models_dir=args.models) if default else paper
         with TestClient(create_app(settings)) as client:

@@ -112,20 +112,26 @@ class ModelRegistry:
                     weighted_pnp=s.weighted_pnp,
                     detect_candidates=s.detect_candidates,
                     aggregation=s.aggregation,
+                    refine=s.refine,
                 ).for_model(model.meta)
                 try:
-                    estimator = PoseEstimator(model.meta, batcher, config)
+                    mesh = model.load_mesh() if config.refine else None
+                    estimator = PoseEstimator(model.meta, batcher, config, mesh)
                 except CalibrationMismatchError as exc:
                     batcher.close()
                     raise ModelLoadError(f"{path}: {exc}") from exc
+                except ModelLoadError:
+                    batcher.close()
+                    raise
                 served[name] = ServedModel(model, batcher, estimator)
                 log.info(
-                    "loaded %s from %s (aggregation: %s, rescaled pass: %s, weighted corners: %s)",
+                    "loaded %s from %s (aggregation: %s, rescaled pass: %s, weighted corners: %s, refinement: %s)",
                     name,
                     path,
                     config.aggregation,
                     "on" if config.rescale else "off",
                     "on" if config.weighted_pnp else "off",
+                    "on" if config.refine else "off",
                 )
         except ModelLoadError:
             for m in served.values():

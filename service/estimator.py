@@ -38,6 +38,14 @@ every ``"global"`` pose (first and rescaled passes) is refined once more on its 
 least squares, each corner weighted by the calibrated error of its depth rank under the RANSAC pose
 (:mod:`service.corner_noise`), so the hidden far corners count less. ``"multi"`` poses are not reweighted.
 
+**Silhouette refinement** (``EstimatorConfig.refine``, needs the object's mesh, beyond the paper): every final
+pose's translation is refined on the image's colours, the rotation kept (:mod:`service.refine`): the distance
+and the image position that best separate the silhouette's colours from the background's
+(``PoseResult.refined``; ``corners_2d`` stay the heatmap peaks the pose was solved with). Where the
+silhouette cannot be drawn or is too small to refine (:class:`service.silhouette.SilhouetteError`,
+:class:`service.refine.TooSmallToRefineError`) the pose stands unrefined, with ``refined`` false. The score is
+the unrefined pose's.
+
 **Pose score** (``PoseResult.score`` in ``[0, 1]``): the product of the heatmap agreement
 (:class:`PeakScore`) and the pose's rigid consistency with its corners
 (:func:`service.confidence.corner_consistency`: ``exp(-r / (0.05 d))``, ``r`` the worst corner's
@@ -58,7 +66,8 @@ centres (normalised score: 1 where patches carry no evidence, see that module).
 **Timings** (ms, accumulated over one call): ``infer_ms`` cutting + normalising patches and the
 ``predict`` calls (detection's included); ``detect_ms`` the rest of detection (accumulation, score
 map, components); ``accumulate_ms`` the pose stage's aggregation, peaks (and local maxima) and score;
-``pnp_ms`` PnP (for ``"multi"``: every candidate solve and the support that picks one).
+``pnp_ms`` PnP (for ``"multi"``: every candidate solve and the support that picks one); ``refine_ms`` the
+silhouette refinement.
 """
 
 from __future__ import annotations
@@ -89,7 +98,9 @@ from service.heatmaps import (
 from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_maxima, pose_from_hypotheses
 from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.patches import extract_patches, normalise
+from service.ply import TriangleMesh
 from service.pnp import PnPConfig, PnPError, solve_pnp
+from service.refine import RefineConfig, TooSmallToRefineError, refine_translation
 from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
 from service.sampling import (
     NoEvidenceError,
@@ -99,6 +110,7 @@ from service.sampling import (
     random_centres,
     sliding_window_centres,
 )
+from service.silhouette import SilhouetteError
 
 Predict = Callable[[NDArray[np.float32]], NDArray[np.float32]]
 """Normalised patches ``(N, 3, P, P)`` float32 -> heatmaps ``(N, 8, H, W)`` float32."""
@@ -155,6 +167,8 @@ class PoseResult:
     region: Region
     rescaled: bool = False
     """Whether the pose is the rescaled pass's (:meth:`PoseEstimator.estimate` with ``EstimatorConfig.rescale``)."""
+    refined: bool = False
+    """Whether the translation is the silhouette refinement's (``EstimatorConfig.refine``)."""
 
     @property
     def quat_wxyz(self) -> NDArray[np.float64]:
@@ -170,6 +184,7 @@ class Timings:
     infer_ms: float = 0.0
     accumulate_ms: float = 0.0
     pnp_ms: float = 0.0
+    refine_ms: float = 0.0
 
     def add(self, other: Timings) -> None:
         """Accumulate ``other``'s stage times into these (one call made of several)."""
@@ -177,6 +192,7 @@ class Timings:
         self.infer_ms += other.infer_ms
         self.accumulate_ms += other.accumulate_ms
         self.pnp_ms += other.pnp_ms
+        self.refine_ms += other.refine_ms
 
 
 class Estimator(Protocol):
@@ -255,6 +271,9 @@ class EstimatorConfig:
         weighted_pnp: refine each ``"global"`` pose with the corners weighted by the model's calibrated corner
             noise (``ModelMetadata.corner_noise``, :mod:`service.corner_noise`); the model must carry it
             (:meth:`for_model` turns it off for one that does not).
+        refine: refine each final pose's translation on the image's colours (:mod:`service.refine`); needs the
+            object's mesh (:meth:`for_model` turns it off for a model without one).
+        refine_config: the silhouette search.
         detect_candidates: with detection, the best ``max(detect_candidates, max_instances)`` detections each get a
             first-pass pose, and the ``max_instances`` poses of highest pose score are kept, best first (``>= 1``;
             1 with one instance: the paper, the detection of highest detection score). Background clutter can
@@ -278,22 +297,32 @@ class EstimatorConfig:
     hypothesis_nms_cells: int = 2
     rescale: bool = False
     weighted_pnp: bool = False
+    refine: bool = False
+    refine_config: RefineConfig = field(default_factory=RefineConfig)
     detect_candidates: int = 1
 
     def for_model(self, meta: ModelMetadata) -> EstimatorConfig:
         """This configuration for ``meta``'s network: ``rescale`` and ``weighted_pnp`` kept only where the model
-        carries their calibrations."""
+        carries their calibrations, ``refine`` only where it names a mesh."""
         return dataclasses.replace(
             self,
             rescale=self.rescale and meta.rescale is not None,
             weighted_pnp=self.weighted_pnp and meta.corner_noise is not None,
+            refine=self.refine and meta.mesh_file is not None,
         )
 
 
 class PoseEstimator:
-    """Pose estimation for one object's network (``meta`` describes it, ``predict`` runs it)."""
+    """Pose estimation for one object's network (``meta`` describes it, ``predict`` runs it; ``mesh``, the
+    object's, is needed by ``config.refine``)."""
 
-    def __init__(self, meta: ModelMetadata, predict: Predict, config: EstimatorConfig = EstimatorConfig()) -> None:
+    def __init__(
+        self,
+        meta: ModelMetadata,
+        predict: Predict,
+        config: EstimatorConfig = EstimatorConfig(),
+        mesh: TriangleMesh | None = None,
+    ) -> None:
         if (
             config.num_patches <= 0
             or config.max_patches_per_call <= 0
@@ -331,6 +360,9 @@ class PoseEstimator:
                     f"aggregation, not {config.aggregation!r}: calibrate it for that rule "
                     f"(patchpose calibrate --aggregation {config.aggregation})"
                 )
+        if config.refine and mesh is None:
+            raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
+        self._mesh = mesh if config.refine else None
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -416,9 +448,30 @@ class PoseEstimator:
         first = [p for p in poses if p is not None]
         if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
             first = sorted(first, key=lambda p: -p.score)[:wanted]
-        if self._rescale is None:
+        if self._rescale is not None:
+            first = [self._rescaled(self._rescale, image_rgb, Km, p, n, rng, timings) for p in first]
+        if self._mesh is None:
             return first, timings
-        return [self._rescaled(self._rescale, image_rgb, Km, p, n, rng, timings) for p in first], timings
+        return [self._refined(self._mesh, image_rgb, Km, p, timings) for p in first], timings
+
+    def _refined(
+        self,
+        mesh: TriangleMesh,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64],
+        pose: PoseResult,
+        timings: Timings,
+    ) -> PoseResult:
+        """``pose`` with its translation refined on the image (:mod:`service.refine`); ``pose`` itself where its
+        silhouette cannot be drawn or is too small (module docstring)."""
+        tr = time.perf_counter()
+        try:
+            found = refine_translation(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, self.config.refine_config)
+        except (SilhouetteError, TooSmallToRefineError):
+            return pose
+        finally:
+            timings.refine_ms += (time.perf_counter() - tr) * 1e3
+        return dataclasses.replace(pose, t_m2c=found.t_m2c, refined=True)
 
     def _pose_in_region(
         self,

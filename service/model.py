@@ -10,6 +10,7 @@ import onnxruntime as ort
 from numpy.typing import NDArray
 
 from service.metadata import MetadataError, ModelMetadata
+from service.ply import PlyError, TriangleMesh, read_ply_mesh
 
 MODEL_FILE = "model.onnx"
 
@@ -76,6 +77,16 @@ class OnnxModel:
     @property
     def mesh_path(self) -> Path | None:
         return self.path.parent / self.meta.mesh_file if self.meta.mesh_file else None
+
+    def load_mesh(self) -> TriangleMesh:
+        """The object's mesh (``meta.mesh_file`` beside the ONNX file); :class:`ModelLoadError` if none is readable."""
+        path = self.mesh_path
+        if path is None:
+            raise ModelLoadError(f"{self.path}: the model's metadata names no mesh file")
+        try:
+            return read_ply_mesh(path)
+        except (OSError, PlyError) as exc:
+            raise ModelLoadError(f"{self.path}: cannot read its mesh: {exc}") from exc
 
     def predict(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
         """Outputs ``(N, *meta.output_shape)`` for normalised inputs ``(N, 3, P, P)``; ``N`` may be 0."""

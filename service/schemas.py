@@ -81,6 +81,7 @@ class Timings(BaseModel):
     infer_ms: float = 0.0
     accumulate_ms: float = 0.0
     pnp_ms: float = 0.0
+    refine_ms: float = 0.0
     total_ms: float = 0.0
 
 
@@ -102,6 +103,11 @@ class PoseInstance(BaseModel):
         default=False,
         description="whether the pose is the rescaled pass's (re-estimated with the object resized to the model's "
         "calibrated distance, PATCHPOSE_RESCALE); false: the single pass, or the rescaled pass found no pose",
+    )
+    refined: bool = Field(
+        default=False,
+        description="whether t_mm is the silhouette refinement's (the distance and image position that best separate "
+        "the object's colours from the background's, PATCHPOSE_REFINE); false: the patch network's translation",
     )
 
 

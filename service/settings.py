@@ -52,6 +52,11 @@ class Settings(BaseSettings):
         description="refine each pose with the corners weighted by the model's calibrated corner noise "
         "(service.corner_noise), for models that carry it (patchpose calibrate); others weigh the corners alike",
     )
+    refine: bool = Field(
+        default=True,
+        description="refine each pose's translation on the image's colours around the object's silhouette "
+        "(service.refine), for models that ship their mesh; others keep the patch network's translation",
+    )
     detect_candidates: int = Field(
         default=3,
         ge=1,

@@ -120,10 +120,16 @@ def write_model(path: Path, model: onnx.ModelProto, props: dict[str, str]) -> Pa
     return path
 
 
+BOX_FACES: tuple[tuple[int, int, int], ...] = (
+    (0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1),
+    (2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3),
+)  # fmt: skip
+"""The 12 triangles of a box whose 8 vertices are in ``service.geometry.bbox_corners`` order."""
+
+
 def write_box_ply(path: Path, meta: ModelMetadata) -> Path:
     """An ASCII PLY (mm) of the metadata's box: 8 vertices, 12 triangles."""
-    faces = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1)]
-    faces += [(2, 3, 7), (2, 7, 6), (0, 2, 6), (0, 6, 4), (1, 5, 7), (1, 7, 3)]
+    faces = BOX_FACES
     lines = ["ply", "format ascii 1.0", "element vertex 8", "property float x", "property float y"]
     lines += ["property float z", f"element face {len(faces)}", "property list uchar int vertex_indices"]
     lines += ["end_header"]

@@ -61,7 +61,7 @@ from service.geometry import project, rotation_angle_deg
 from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
 from service.metadata import ModelMetadata
-from service.model import OnnxModel, find_model_files
+from service.model import ModelLoadError, OnnxModel, find_model_files
 from service.sampling import NoLatticePointError, mask_centres
 from service.settings import Settings
 from training import metrics
@@ -78,7 +78,7 @@ CALIBRATION_PLOT_FILE = "calibration.png"
 RESULTS_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 SAMPLINGS = ("uniform", "mask")
 """Patch sampling of :class:`EvalConfig`: the service's uniform sampling in the region, or the mask oracle."""
-TIMING_STAGES = ("detect", "infer", "accumulate", "pnp")
+TIMING_STAGES = ("detect", "infer", "accumulate", "pnp", "refine")
 """Stages of :class:`service.estimator.Timings` reported in ``timing_ms`` (fields ``<stage>_ms``)."""
 IDENTITY = np.eye(4)[None]
 """The symmetry group of an object without symmetries: (1, 4, 4)."""
@@ -149,6 +149,8 @@ class EvalModel:
     """Whether ``estimator`` runs the model's calibrated rescaled pass (``meta.rescale``)."""
     weighted: bool = False
     """Whether ``estimator`` weights the corners by the model's calibrated noise (``meta.corner_noise``)."""
+    refined: bool = False
+    """Whether ``estimator`` refines translations on the object's silhouette (``EstimatorConfig.refine``)."""
 
     @property
     def symmetric(self) -> bool:
@@ -792,6 +794,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "rescale": m.meta.rescale.model_dump() if m.rescaled and m.meta.rescale is not None else None,
             "rescaled_poses": sum(r.pose is not None and r.pose.rescaled for r in mine),
             "corner_noise": m.meta.corner_noise.model_dump() if m.weighted and m.meta.corner_noise else None,
+            "refined_poses": sum(r.pose is not None and r.pose.refined for r in mine) if m.refined else None,
             "summary": summarise(mine),
             "by_occlusion": breakdown(mine),
             "calibration": calibration(mine),
@@ -888,12 +891,19 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
     if model.meta.family == "patch-heatmap":
         own_config = config.for_model(model.meta)
         try:
-            own = PoseEstimator(model.meta, model.predict, own_config)
+            mesh = model.load_mesh() if own_config.refine else None
+            own = PoseEstimator(model.meta, model.predict, own_config, mesh)
         except CalibrationMismatchError as exc:
             raise EvaluationError(f"{exc}; or evaluate with --no-rescale --no-weighted-pnp") from exc
+        except ModelLoadError as exc:
+            raise EvaluationError(str(exc)) from exc
         estimator: Estimator = own if detector is None else DetectedBy(own, detector, config.max_instances)
         return EvalModel(
-            meta=model.meta, estimator=estimator, rescaled=own_config.rescale, weighted=own_config.weighted_pnp
+            meta=model.meta,
+            estimator=estimator,
+            rescaled=own_config.rescale,
+            weighted=own_config.weighted_pnp,
+            refined=own_config.refine,
         )
     holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
     return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
@@ -908,7 +918,7 @@ def patch_detector(models: Sequence[OnnxModel], obj_id: int, config: EstimatorCo
             f"detection for object {obj_id} needs exactly one patch network of it in {models_dir}, "
             f"found {[m.meta.name for m in patch]}"
         )
-    detection_only = replace(config, rescale=False, weighted_pnp=False)  # both act on poses, not on detection
+    detection_only = replace(config, rescale=False, weighted_pnp=False, refine=False)  # they act on poses only
     return pose_estimator_detector(PoseEstimator(patch[0].meta, patch[0].predict, detection_only))
 
 
@@ -980,6 +990,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "carry it, as the service does (default); --no-weighted-pnp: the corners weigh alike (the paper)",
     )  # fmt: skip
     p.add_argument(
+        "--refine", action=argparse.BooleanOptionalAction, default=service["refine"].default,
+        help="refine each pose's translation on the object's silhouette (service.refine), for models that ship their "
+        "mesh, as the service does (default: %(default)s); --no-refine: the patch network's translation",
+    )  # fmt: skip
+    p.add_argument(
         "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
         help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
         "service does (default %(default)s); 1: the paper, the best detection score",
@@ -1009,6 +1024,7 @@ def main(argv: list[str]) -> int:
             sampling="guided" if args.sampling == "guided" else "uniform",
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
+            refine=args.refine,
             detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,

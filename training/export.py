@@ -226,7 +226,7 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
         "note": (
             "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX, "
             "with the estimator settings given; rescale, weighted_pnp: the model's metadata.rescale and "
-            "metadata.corner_noise calibrations); "
+            "metadata.corner_noise calibrations; refine: the silhouette refinement with the model's mesh); "
             "rates are fractions; for symmetric objects the 2D error is against the closest symmetric ground truth"
         ),
     }

@@ -97,6 +97,7 @@ def add_timings(total: schemas.Timings, t: est.Timings) -> None:
     total.infer_ms += t.infer_ms
     total.accumulate_ms += t.accumulate_ms
     total.pnp_ms += t.pnp_ms
+    total.refine_ms += t.refine_ms
 
 
 def region_schema(r: est.Region) -> schemas.Region:
@@ -114,6 +115,7 @@ def pose_instance(name: str, pose: est.PoseResult) -> schemas.PoseInstance:
         region=region_schema(pose.region),
         inliers=int(pose.inliers),
         rescaled=pose.rescaled,
+        refined=pose.refined,
     )
 
 

@@ -43,8 +43,15 @@ def jpeg_bytes(image_rgb: NDArray[np.uint8], quality: int = 95) -> bytes:
 
 
 def make_settings(models_dir: Path, **overrides: object) -> Settings:
-    """Settings for tests: small warm-up, short batching delay, the given models."""
-    fields: dict[str, object] = {"models_dir": models_dir, "warmup_batch_sizes": (1,), "max_delay_ms": 1.0}
+    """Settings for tests: small warm-up, short batching delay, the given models, no silhouette refinement (the
+    synthetic images are not renders of the fixture's box, so refining on them says nothing; the refinement's own
+    tests turn it on)."""
+    fields: dict[str, object] = {
+        "models_dir": models_dir,
+        "warmup_batch_sizes": (1,),
+        "max_delay_ms": 1.0,
+        "refine": False,
+    }
     fields.update(overrides)
     return Settings(**fields)  # type: ignore[arg-type]
 

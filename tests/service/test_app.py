@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import subprocess
 import sys
 import threading
@@ -21,7 +22,7 @@ from service.client import AsyncPoseClient, RetryPolicy, ServiceUnavailableError
 from service.metadata import CornerNoise, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from service.schemas import ModelsResponse, PoseResponse
-from tests.onnx_fixture import build_fixture_model
+from tests.onnx_fixture import MESH_FILE, build_fixture_model
 from tests.service.conftest import LOAD_TIMEOUT_S, make_settings, registry
 
 REGION = (100, 60, 120, 120)
@@ -242,6 +243,33 @@ def test_bundled_models_serve_their_samples() -> None:
             PoseResponse.model_validate(r.json())
 
 
+def sample_distance_errors(refine: bool) -> list[float]:
+    """``| |t| / |t_gt| - 1 |`` of every bundled sample's pose (ground truth in ``samples/gt.json``)."""
+    errors = []
+    app = create_app(make_settings(REPO / "models", refine=refine))
+    with TestClient(app) as c:
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        for gt_file in sorted((REPO / "models").glob("*/samples/gt.json")):
+            name = gt_file.parent.parent.name
+            for file, gt in json.loads(gt_file.read_text()).items():
+                image = (gt_file.parent / file).read_bytes()
+                r = c.post("/pose", files={"image": (file, image)}, data={"objects": name, "seed": "0"})
+                assert r.status_code == 200, r.text
+                (inst,) = PoseResponse.model_validate(r.json()).instances
+                assert inst.refined is refine
+                errors.append(abs(float(np.linalg.norm(inst.t_mm) / np.linalg.norm(gt["t_m2c"]) - 1.0)))
+    return errors
+
+
+def test_the_silhouette_refinement_brings_the_bundled_samples_nearer_their_true_distance() -> None:
+    """The service's default (refined) against the patch network's translation, on the same samples and seeds."""
+    if not list((REPO / "models").glob("*/samples/gt.json")):
+        pytest.skip("no bundled samples with ground truth")
+    refined, plain = sample_distance_errors(True), sample_distance_errors(False)
+    assert len(refined) == len(plain) >= 3
+    assert np.median(refined) < np.median(plain)
+
+
 RESCALE = RescaleCalibration(distance_mm=900.0, passes=1, depth_bias=0.02, measured_on="x", n_images=4)
 NOISE = CornerNoise(median_error_px=(8.0, 7.0, 5.0, 5.0, 4.0, 4.0, 3.0, 3.0), measured_on="x", n_poses=4)
 CALIBRATIONS = {"rescale": ("rescale", RESCALE), "weighted_pnp": ("corner_noise", NOISE)}
@@ -276,3 +304,34 @@ def test_the_detect_candidates_setting_reaches_every_served_estimator(tmp_path: 
     with TestClient(app):
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
         assert registry(app).require_ready()["a"].estimator.config.detect_candidates == candidates
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_the_refine_setting_refines_the_poses_of_models_that_ship_a_mesh(
+    tmp_path: Path, image_png: bytes, enabled: bool
+) -> None:
+    build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
+    build_fixture_model(tmp_path, name="plain")
+    app = create_app(make_settings(tmp_path, refine=enabled))
+    with TestClient(app) as c:
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        served = registry(app).require_ready()
+        assert served["meshed"].estimator.config.refine is enabled
+        assert served["plain"].estimator.config.refine is False
+        r = c.post("/pose", files={"image": ("a.png", image_png)}, data={"objects": "meshed,plain", "seed": "0"})
+        assert r.status_code == 200, r.text
+        body = PoseResponse.model_validate(r.json())
+        refined = {p.object: p.refined for p in body.instances}
+        assert refined == {"meshed": enabled, "plain": False}
+        assert (body.timings_ms.refine_ms > 0.0) is enabled
+
+
+def test_a_model_whose_mesh_cannot_be_read_does_not_load_when_refining(tmp_path: Path) -> None:
+    path = build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
+    (path.parent / MESH_FILE).write_text("not a mesh\n")
+    app = create_app(make_settings(tmp_path, refine=True))
+    with TestClient(app) as c:
+        assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+        r = c.get("/health/ready")
+        assert r.status_code == 503
+        assert "cannot read its mesh" in r.text

@@ -24,8 +24,11 @@ from service.heatmaps import UnknownAggregationError
 from service.metadata import ModelMetadata
 from service.model import OnnxModel
 from service.patches import extract_patches, normalise
+from service.ply import TriangleMesh
 from service.pnp import PnPConfig
-from tests.onnx_fixture import build_fixture_model, fixture_metadata
+from service.sampling import random_centres
+from service.silhouette import Window, coverage, projected_vertices
+from tests.onnx_fixture import BOX_FACES, build_fixture_model, fixture_metadata
 
 W, H = 640, 480
 MEAN = (0.485, 0.456, 0.406)
@@ -491,5 +494,82 @@ def test_invalid_sampling_settings_are_rejected() -> None:
 
 def test_timings_add_accumulates_every_stage() -> None:
     total = Timings(detect_ms=1.0, infer_ms=2.0)
-    total.add(Timings(detect_ms=0.5, infer_ms=1.0, accumulate_ms=3.0, pnp_ms=4.0))
-    assert total == Timings(detect_ms=1.5, infer_ms=3.0, accumulate_ms=3.0, pnp_ms=4.0)
+    total.add(Timings(detect_ms=0.5, infer_ms=1.0, accumulate_ms=3.0, pnp_ms=4.0, refine_ms=5.0))
+    assert total == Timings(detect_ms=1.5, infer_ms=3.0, accumulate_ms=3.0, pnp_ms=4.0, refine_ms=5.0)
+
+
+# --- the silhouette refinement ------------------------------------------------------------------------------------
+
+
+def box_mesh(meta: ModelMetadata) -> TriangleMesh:
+    return TriangleMesh(vertices=meta.corners_3d(), faces=np.array(BOX_FACES))
+
+
+def image_with_object(meta: ModelMetadata, R: NDArray, t: NDArray) -> NDArray[np.uint8]:
+    """A noisy reddish box at ``(R, t)`` on a noisy greenish background."""
+    mesh = box_mesh(meta)
+    rng = np.random.default_rng(0)
+    cover = coverage(mesh, projected_vertices(mesh, meta.camera.K(), R, t), Window(0, 0, W, H), supersample=8)
+    bg = np.array([70.0, 140.0, 90.0]) + rng.normal(0.0, 12.0, (H, W, 3))
+    obj = np.array([200.0, 60.0, 50.0]) + rng.normal(0.0, 12.0, (H, W, 3))
+    return np.clip(cover[..., None] * obj + (1.0 - cover[..., None]) * bg, 0, 255).astype(np.uint8)
+
+
+class CentresOracle(Oracle):
+    """:class:`Oracle` for patches cut at known ``centres``, in that order (any image: nothing is decoded)."""
+
+    def __init__(self, meta: ModelMetadata, R: NDArray, t: NDArray, centres: NDArray[np.int64]) -> None:
+        super().__init__(meta, R, t)
+        self.centres = centres
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        assert len(patches) == len(self.centres)
+        out = target_heatmaps(self.centres, self.corners_xy, self.meta)
+        out[~self.on_object(self.centres)] = 1.0 / (self.meta.heatmap_height * self.meta.heatmap_width)
+        return out
+
+
+def test_refinement_needs_a_mesh_and_for_model_keeps_it_only_for_models_that_name_one() -> None:
+    meta = linemod_meta()
+    with pytest.raises(ValueError, match="mesh"):
+        PoseEstimator(meta, uniform_predict, EstimatorConfig(refine=True))
+    assert EstimatorConfig(refine=True).for_model(meta).refine is False
+    assert EstimatorConfig(refine=True).for_model(meta.model_copy(update={"mesh_file": "m.ply"})).refine is True
+    assert EstimatorConfig().refine is False
+
+
+def test_refinement_corrects_a_wrong_distance_end_to_end(pose: tuple[NDArray, NDArray]) -> None:
+    """The network's corners say 6 % too far; the image's silhouette says where the object is."""
+    meta = linemod_meta()
+    R, t = pose
+    image = image_with_object(meta, R, t)
+    region = centred_region(meta, R, t)
+    box = (region.x, region.y, region.w, region.h)
+    centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
+    oracle = CentresOracle(meta, R, 1.06 * t, centres)
+    plain, _ = PoseEstimator(meta, oracle).estimate(image, region=region, centres=centres)
+    refined, timings = PoseEstimator(meta, oracle, EstimatorConfig(refine=True), box_mesh(meta)).estimate(
+        image, region=region, centres=centres
+    )
+    assert np.linalg.norm(plain[0].t_m2c) / np.linalg.norm(t) == pytest.approx(1.06, abs=0.01)
+    assert not plain[0].refined
+    assert refined[0].refined
+    assert np.linalg.norm(refined[0].t_m2c) / np.linalg.norm(t) == pytest.approx(1.0, abs=0.02)
+    np.testing.assert_array_equal(refined[0].R_m2c, plain[0].R_m2c)
+    np.testing.assert_array_equal(refined[0].corners_2d, plain[0].corners_2d)
+    assert refined[0].score == plain[0].score
+    assert timings.refine_ms > 0.0
+
+
+def test_a_silhouette_too_small_to_refine_leaves_the_pose_unrefined(pose: tuple[NDArray, NDArray]) -> None:
+    meta = linemod_meta()
+    R, t = pose
+    tiny = TriangleMesh(vertices=meta.corners_3d() * 0.01, faces=np.array(BOX_FACES))
+    oracle = Oracle(meta, R, t)
+    region = centred_region(meta, R, t)
+    plain, _ = PoseEstimator(meta, oracle).estimate(coordinate_image(), region=region, seed=3)
+    kept, _ = PoseEstimator(meta, oracle, EstimatorConfig(refine=True), tiny).estimate(
+        coordinate_image(), region=region, seed=3
+    )
+    assert not kept[0].refined
+    np.testing.assert_array_equal(kept[0].t_m2c, plain[0].t_m2c)

@@ -41,6 +41,13 @@ def test_detect_candidates_default_to_three_and_come_from_the_environment(monkey
         Settings(detect_candidates=0)
 
 
+def test_refinement_is_on_by_default_and_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PATCHPOSE_REFINE", raising=False)
+    assert Settings().refine is True
+    monkeypatch.setenv("PATCHPOSE_REFINE", "false")
+    assert Settings().refine is False
+
+
 def test_aggregation_comes_from_the_environment_and_must_be_a_registered_rule(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PATCHPOSE_AGGREGATION", "median")
     assert Settings().aggregation == "median"

@@ -57,6 +57,7 @@ def server(models_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         "PATCHPOSE_MAX_BATCH_SIZE": str(CONCURRENT * PATCHES),
         "PATCHPOSE_MAX_DELAY_MS": "400",
         "PATCHPOSE_LOG_LEVEL": "warning",
+        "PATCHPOSE_REFINE": "false",  # the synthetic image is not a render of the fixture's box (conftest)
     }
     cmd = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
     with log.open("wb") as out:

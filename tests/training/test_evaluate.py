@@ -21,6 +21,7 @@ from service.metadata import CornerNoise, ModelMetadata
 from service.model import OnnxModel
 from tests.onnx_fixture import (
     BOX_HALF_EXTENTS_MM,
+    MESH_FILE,
     FIXTURE_R_m2c,
     FIXTURE_t_m2c,
     build_fixture_model,
@@ -401,6 +402,21 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
     reported = json.loads((out / METRICS_FILE).read_text())["objects"]["fixture"]["corner_noise"]
     assert reported == (noise.model_dump(mode="json") if weighted else None)
     assert load_models(tmp_path / "models", [], EstimatorConfig(weighted_pnp=weighted))[0].weighted is weighted
+
+
+@pytest.mark.parametrize(("flags", "refined"), [([], True), (["--no-refine"], False)])
+def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_not_to(
+    dataset: BopDataset, tmp_path: Path, flags: list[str], refined: bool
+) -> None:
+    build_fixture_model(tmp_path / "models", mesh_file=MESH_FILE)
+    out = tmp_path / "out"
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(out), "--limit", "2"]
+    assert main([*argv, "--num-patches", "16", "--no-progress", *flags]) == 0
+    report = json.loads((out / METRICS_FILE).read_text())
+    assert report["config"]["estimator"]["refine"] is refined
+    posed = report["objects"]["fixture"]["summary"]["n_poses"] if refined else None
+    assert report["objects"]["fixture"]["refined_poses"] == posed
+    assert load_models(tmp_path / "models", [], EstimatorConfig(refine=refined))[0].refined is refined
 
 
 @pytest.mark.parametrize(("flags", "candidates"), [([], 3), (["--detect-candidates", "1"], 1)])

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from service.ply import read_ply_mesh
 from training.demo_objects import demo_mesh_path
 from training.mesh import MeshError, load_mesh, mesh_files, mesh_from_arrays, sample_texture, save_ply
 
@@ -62,6 +63,9 @@ def test_save_ply_round_trip(tmp_path: Path, name: str) -> None:
         np.testing.assert_array_equal(back.vertex_colors_rgb(), mesh.vertex_colors_rgb())
     plain = trimesh.load(path, process=False)  # plain trimesh sees the vertex colours too
     assert len(plain.vertices) == len(mesh.vertices)
+    runtime = read_ply_mesh(path)  # and the service's numpy reader the same geometry
+    np.testing.assert_allclose(runtime.vertices, mesh.vertices, atol=1e-4)
+    np.testing.assert_array_equal(runtime.faces, mesh.faces)
 
 
 def test_sample_texture_known_answer() -> None:

@@ -1,0 +1,288 @@
+"""Silhouette refinement of a pose's translation (beyond the paper): the distance from the image's colours.
+
+Why: the patch networks' rotations and viewing rays are right, their distances are not: on the bundled
+models' unoccluded test renders AD{D|I} < 10 % of the diameter holds for 0.94-0.99 of the poses once
+``|t|`` is made true, against 0.11-0.48 as estimated (median ``|t|`` error 3.6-5.9 %, while the threshold
+is about 1.5 % of the distance; ``bench/depth_bias.py``). A pose fixes the object's silhouette up to that
+distance; the image says where the object's colours end.
+
+How: the estimated pose's silhouette ``S`` (:mod:`service.silhouette`) is scaled by ``k`` about the projection
+``c`` of the object's origin and shifted by ``d`` px. Every hypothesis ``(k, d)`` splits the pixels of a fixed
+domain ``D`` (the silhouette dilated by a band as wide as ``band_fraction`` of the object's apparent size, so
+that the search behaves alike near and far) into inside and outside by their signed distance ``s`` to the
+hypothesis' boundary (:func:`signed_distance`, scaled by ``k``): weight ``clip(s - m + 1/2, 0, 1)`` inside and
+``clip(-s - m + 1/2, 0, 1)`` outside, so the pixels within about ``m = exclusion_px`` of the boundary count in
+neither region and the weights still move continuously with ``(k, d)``. The split's score is its colour
+separation: ``sum_{region} sum_{colour} n log(n / N_region)`` over colours quantised to ``colour_levels`` per
+channel (after a Gaussian blur of ``blur_sigma_px``), which is ``-N`` times the entropy of the colour given the
+region; the best split carries the most information about the colour: the object's colours inside, the
+background's outside. The search is a pattern search: rounds of coordinate descent (the scale, then each shift)
+over small coarse grids around the best so far until a round moves nothing (at most ``coarse_rounds``), then
+``fine_rounds`` over fine grids. Small steps keep the search in the basin it starts in: a far jump of the scale
+alone, with the shift still wrong, can prefer a silhouette that fits inside the object. The translation moves to
+the viewing ray through ``c + d`` at distance ``|t| / k`` (an object ``k`` times nearer looks ``k`` times larger
+about the image of its origin, to first order); the rotation is kept.
+
+Why the boundary is left out: its pixels mix the object's and the background's colours (the camera's blur, the
+renderer's anti-aliasing), and rare colours cost less in the smaller region, so counted they pull the boundary
+outwards and place the object too near (on the selection renders the median distance came out 1-2 % short with
+them, ~0.5 % long or short without them). The band's width matters for the same reason: against a band wide for
+the object the outer region is the larger one; a width proportional to the apparent size keeps that balance the
+same at every distance. ``exclusion_px`` 0.75 and ``band_fraction`` 0.7 were the best of 0-1.5 px and 0.4-1.0 on
+the selection renders (docs/benchmark.md).
+
+Large silhouettes are searched on a reduced image (the window's longer side at most ``max_side_px``) so
+that the cost stays bounded; the coverage is fractional, so the scale still resolves below a pixel.
+Occluders inside the silhouette count as not the object's colours; the search range (``scale_range``,
+``shift_range_px``) bounds what any image can do to a pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from service.ply import TriangleMesh
+from service.silhouette import Window, bounding_window, coverage, projected_vertices
+
+MIN_SILHOUETTE_PX = 50.0
+"""Silhouettes covering fewer pixels (in the search's resolution) are too small to refine."""
+
+
+class TooSmallToRefineError(ValueError):
+    """The silhouette at the pose covers too few pixels of the image to refine its distance."""
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """The silhouette search (module docstring).
+
+    Attributes:
+        band_px: the domain ``D`` is the silhouette dilated by this many pixels; ``None``: by ``band_fraction``
+            of the object's apparent size (:func:`relative_band_px`).
+        band_fraction: with ``band_px`` ``None``, the band's width over the square root of the projected area.
+        exclusion_px: pixels nearer the hypothesis' boundary than this count in neither region (module docstring).
+        colour_levels: quantisation levels per RGB channel (a power of two up to 256).
+        blur_sigma_px: Gaussian blur of the image before quantisation (0: none).
+        supersample: fill factor of the silhouette (:func:`service.silhouette.coverage`).
+        scale_range: ``k`` stays within ``[1 - scale_range, 1 + scale_range]``.
+        shift_range_px: each shift stays within ``+-shift_range_px``.
+        scale_reach, scale_step, shift_reach_px, shift_step_px: a coarse round's grids around the best so far.
+        coarse_rounds: coarse rounds at most (they stop at the first that moves nothing), ``>= 1``.
+        fine_scale_range, fine_scale_step, fine_shift_range_px, fine_shift_step_px: a fine round's grids.
+        fine_rounds: fine rounds after the coarse ones, ``>= 0``.
+        max_side_px: the search runs on the window reduced so that its longer side is at most this.
+    """
+
+    band_px: int | None = None
+    band_fraction: float = 0.7
+    exclusion_px: float = 0.75
+    colour_levels: int = 32
+    blur_sigma_px: float = 1.0
+    supersample: int = 4
+    scale_range: float = 0.14
+    shift_range_px: float = 8.0
+    scale_reach: float = 0.04
+    scale_step: float = 0.01
+    shift_reach_px: float = 2.0
+    shift_step_px: float = 1.0
+    coarse_rounds: int = 12
+    fine_scale_range: float = 0.0125
+    fine_scale_step: float = 0.0025
+    fine_shift_range_px: float = 1.0
+    fine_shift_step_px: float = 0.5
+    fine_rounds: int = 2
+    max_side_px: int = 240
+
+    def __post_init__(self) -> None:
+        levels = self.colour_levels
+        if not 2 <= levels <= 256 or levels & (levels - 1):
+            raise ValueError(f"colour_levels must be a power of two in [2, 256], got {levels}")
+        counts = (
+            1 if self.band_px is None else self.band_px,
+            self.coarse_rounds,
+            self.fine_rounds + 1,
+            self.supersample,
+            self.max_side_px // 16,
+        )
+        if min(counts) < 1:
+            raise ValueError(f"invalid refine config {self}")
+        if not 0.0 < self.scale_range < 1.0 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
+            raise ValueError(f"invalid refine config {self}")
+        for step in (self.scale_step, self.shift_step_px, self.fine_scale_step, self.fine_shift_step_px):
+            if step <= 0:
+                raise ValueError(f"grid steps must be > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined translation ``t_m2c`` (3,) mm, the apparent scale ``k`` and image shift ``shift_px`` (2,) px
+    found, and ``gain``: the score's rise over the unrefined pose's, per domain pixel (nats, ``>= 0``)."""
+
+    t_m2c: NDArray[np.float64]
+    scale: float
+    shift_px: NDArray[np.float64]
+    gain: float
+
+
+def colour_codes(image_rgb: NDArray[np.uint8], levels: int, blur_sigma_px: float) -> NDArray[np.int64]:
+    """Per pixel of ``image_rgb`` (H, W, 3) uint8 its colour bin ``(H, W)`` in ``[0, levels^3)``."""
+    img = np.asarray(cv2.GaussianBlur(image_rgb, (0, 0), blur_sigma_px) if blur_sigma_px > 0 else image_rgb)
+    q = np.right_shift(img.astype(np.int64), int(8 - math.log2(levels)))
+    return (q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]
+
+
+def colour_separation(
+    codes: NDArray[np.int64], n_bins: int, inside: NDArray[np.float32], outside: NDArray[np.float32]
+) -> float:
+    """``sum_region sum_bin n log(n / N_region)`` of pixels with bins ``codes`` (N,) in ``[0, n_bins)``, each with
+    weight ``inside`` (N,) in the inner region and ``outside`` (N,) in the outer one (module docstring)."""
+    total = 0.0
+    for w in (inside, outside):
+        h = np.bincount(codes, weights=w, minlength=n_bins)
+        n = h.sum()
+        h = h[h > 1e-9]
+        if n > 0:
+            total += float(np.sum(h * np.log(h / n)))
+    return total
+
+
+def signed_distance(cover: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Per pixel the distance (px) to the silhouette's boundary, positive inside, from its coverage ``cover`` (H, W);
+    pixels the boundary crosses get ``cover - 0.5``."""
+    inside = (cover > 0.5).astype(np.uint8)
+    d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    sd = np.where(inside > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+    edge = (cover > 0.0) & (cover < 1.0)
+    sd[edge] = cover[edge] - 0.5
+    return sd
+
+
+def relative_band_px(uv: NDArray[np.float64], fraction: float) -> int:
+    """``fraction`` times the square root of the area of the convex hull of the points ``uv`` (N, 2) px, at least 1."""
+    hull = cv2.convexHull(np.asarray(uv, dtype=np.float32))
+    return max(1, round(fraction * math.sqrt(float(cv2.contourArea(hull)))))
+
+
+def scaled_about(k: float, centre_xy: NDArray[np.float64], shift_xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The affine map ``(2, 3)`` of ``x -> centre + k (x - centre) + shift``."""
+    c = np.asarray(centre_xy, dtype=np.float64)
+    offset = (1.0 - k) * c + np.asarray(shift_xy, dtype=np.float64)
+    return np.array([[k, 0.0, offset[0]], [0.0, k, offset[1]]])
+
+
+def translation_on_ray(K: ArrayLike, image_xy: ArrayLike, distance_mm: float) -> NDArray[np.float64]:
+    """The point ``(3,)`` mm at ``distance_mm`` from the camera centre on the viewing ray of pixel ``image_xy``."""
+    x, y = (float(v) for v in np.asarray(image_xy, dtype=np.float64).reshape(2))
+    ray = np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([x, y, 1.0]))
+    return distance_mm * ray / np.linalg.norm(ray)
+
+
+class _Search:
+    """The scores of the ``(k, shift)`` hypotheses on one window (coordinates of the reduced window)."""
+
+    def __init__(
+        self, cover: NDArray[np.float32], codes: NDArray[np.int64], domain: NDArray[np.bool_], exclusion_px: float
+    ) -> None:
+        self.sd = signed_distance(cover)
+        used, compact = np.unique(codes[domain], return_inverse=True)
+        self.codes = compact.astype(np.int64).reshape(-1)
+        self.n_bins = len(used)
+        self.domain = domain
+        self.exclusion_px = exclusion_px
+
+    def score(self, A: NDArray[np.float64], k: float) -> float:
+        rows, cols = self.sd.shape
+        warped = cv2.warpAffine(self.sd, A.astype(np.float32), (cols, rows), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+        sd = k * np.asarray(warped)[self.domain]  # distances scale with the silhouette
+        m = self.exclusion_px
+        inside = np.clip(sd - m + 0.5, 0.0, 1.0).astype(np.float32)
+        outside = np.clip(-sd - m + 0.5, 0.0, 1.0).astype(np.float32)
+        return colour_separation(self.codes, self.n_bins, inside, outside)
+
+
+def _grid(centre: float, half_range: float, step: float) -> NDArray[np.float64]:
+    """``centre + i step`` for ``|i step| <= half_range``, nearest ``centre`` first (``max`` keeps the first of
+    equal scores, so a flat score leaves the pose where it is)."""
+    n = round(half_range / step)
+    i = np.arange(-n, n + 1, dtype=np.float64)
+    return centre + step * i[np.argsort(np.abs(i), kind="stable")]
+
+
+def refine_translation(
+    image_rgb: NDArray[np.uint8],
+    mesh: TriangleMesh,
+    K: ArrayLike,
+    R_m2c: ArrayLike,
+    t_m2c: ArrayLike,
+    config: RefineConfig = RefineConfig(),
+) -> Refinement:
+    """The pose's translation refined on the image's colours (module docstring); the rotation is kept.
+
+    Raises :class:`service.silhouette.SilhouetteError` where the mesh cannot be drawn at the pose and
+    :class:`TooSmallToRefineError` where its silhouette covers under ``MIN_SILHOUETTE_PX`` pixels of the image.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    t = np.asarray(t_m2c, dtype=np.float64).reshape(3)
+    H, W = image_rgb.shape[:2]
+    uv = projected_vertices(mesh, K, R_m2c, t)
+    band_px = relative_band_px(uv, config.band_fraction) if config.band_px is None else config.band_px
+    outer = bounding_window(uv, band_px + 2, (H, W))
+    f = min(1.0, config.max_side_px / max(outer.shape))
+    band = max(1, round(band_px * f))
+    window = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))
+    local_uv = (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5
+    cover = coverage(mesh, local_uv, window, config.supersample)
+    if cover.sum() < MIN_SILHOUETTE_PX:
+        raise TooSmallToRefineError(f"the silhouette covers {cover.sum():.0f} px, under {MIN_SILHOUETTE_PX:.0f}")
+    crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])
+    if f < 1.0:
+        crop = np.asarray(cv2.resize(crop, (window.x1, window.y1), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    codes = colour_codes(crop, config.colour_levels, config.blur_sigma_px * f)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
+    domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
+    search = _Search(cover, codes, domain, config.exclusion_px * f)
+
+    c_img = (K @ t)[:2] / t[2]
+    c = (c_img - (outer.x0, outer.y0) + 0.5) * f - 0.5
+
+    def score(k: float, d: NDArray[np.float64]) -> float:
+        return search.score(scaled_about(k, c, d), k)
+
+    lo, hi = 1.0 - config.scale_range - 1e-9, 1.0 + config.scale_range + 1e-9
+    shift_limit = config.shift_range_px * f + 1e-9
+
+    def descend(
+        k: float, d: NDArray[np.float64], scale_reach: float, scale_step: float, shift_reach: float, shift_step: float
+    ) -> tuple[float, NDArray[np.float64]]:
+        """One round: the best scale within ``scale_reach`` of ``k``, then each shift within ``shift_reach``."""
+        ks = [kk for kk in _grid(k, scale_reach, scale_step) if lo <= kk <= hi]
+        k = float(max(ks, key=lambda kk: score(float(kk), d)))
+        for axis in (0, 1):
+            moves = _grid(0.0, shift_reach * f, shift_step * f)
+            candidates = [d + np.eye(2)[axis] * m for m in moves if abs(d[axis] + m) <= shift_limit]
+            d = max(candidates, key=lambda dd: score(k, dd))
+        return k, d
+
+    k, d = 1.0, np.zeros(2)
+    base = score(k, d)
+    for _ in range(config.coarse_rounds):
+        k_new, d_new = descend(k, d, config.scale_reach, config.scale_step, config.shift_reach_px, config.shift_step_px)
+        moved = k_new != k or not np.array_equal(d_new, d)
+        k, d = k_new, d_new
+        if not moved:
+            break
+    for _ in range(config.fine_rounds):
+        k, d = descend(
+            k, d, config.fine_scale_range, config.fine_scale_step, config.fine_shift_range_px, config.fine_shift_step_px
+        )
+    best = score(k, d)
+    shift_img = d / f
+    t_new = translation_on_ray(K, c_img + shift_img, float(np.linalg.norm(t)) / k)
+    return Refinement(t_m2c=t_new, scale=k, shift_px=shift_img, gain=max(0.0, best - base) / float(domain.sum()))

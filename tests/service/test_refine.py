@@ -1,0 +1,158 @@
+"""Silhouette refinement: synthetic round trips (pose -> rendered silhouette -> perturbed distance -> refined),
+its score on hand-computed cases, and what it refuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R
+from service.ply import TriangleMesh
+from service.refine import (
+    RefineConfig,
+    TooSmallToRefineError,
+    colour_separation,
+    refine_translation,
+    relative_band_px,
+    scaled_about,
+    signed_distance,
+    translation_on_ray,
+)
+from service.silhouette import SilhouetteError, Window, coverage, projected_vertices
+from tests.onnx_fixture import BOX_FACES
+
+W, H = 640, 480
+K = K_from_intrinsics(572.4114, 573.57043, 325.2611, 242.04899)
+R_TRUE = quat_wxyz_to_R((0.8, 0.3, -0.4, 0.33))
+T_TRUE = np.array([30.0, -20.0, 700.0])
+NOISE = 6.0
+"""Per-pixel noise (std, grey levels) of the rendered colours."""
+
+
+def cuboid() -> TriangleMesh:
+    corners = bbox_corners((-50.0, -35.0, -22.5), (50.0, 35.0, 22.5))
+    return TriangleMesh(vertices=corners, faces=np.array(BOX_FACES))
+
+
+def render(mesh: TriangleMesh, R: NDArray, t: NDArray, seed: int = 0) -> NDArray[np.uint8]:
+    """A textured reddish object on a textured greenish background, edges anti-aliased by the coverage."""
+    rng = np.random.default_rng(seed)
+    cov = coverage(mesh, projected_vertices(mesh, K, R, t), Window(0, 0, W, H), supersample=8)[..., None]
+    bg = np.array([70.0, 140.0, 90.0]) + rng.normal(0.0, NOISE, (H, W, 3))
+    obj = np.array([200.0, 60.0, 50.0]) + rng.normal(0.0, NOISE, (H, W, 3))
+    return np.clip(cov * obj + (1.0 - cov) * bg, 0, 255).astype(np.uint8)
+
+
+def centre_px(t: NDArray) -> NDArray:
+    return project(np.zeros((1, 3)), K, np.eye(3), t)[0]
+
+
+@pytest.mark.parametrize(("distance_factor", "shift_px"), [(1.06, (2.0, -3.0)), (0.95, (-1.0, 1.5)), (1.0, (0, 0))])
+def test_a_wrong_distance_and_image_position_are_recovered(distance_factor: float, shift_px: tuple) -> None:
+    mesh = cuboid()
+    image = render(mesh, R_TRUE, T_TRUE)
+    c = centre_px(T_TRUE) + np.asarray(shift_px)
+    t_est = translation_on_ray(K, c, distance_factor * float(np.linalg.norm(T_TRUE)))
+    found = refine_translation(image, mesh, K, R_TRUE, t_est)
+    # within 2 %: the criterion keeps a bias of a fraction of a pixel at the boundary (the module docstring)
+    assert np.linalg.norm(found.t_m2c) / np.linalg.norm(T_TRUE) == pytest.approx(1.0, abs=0.02)
+    assert np.linalg.norm(centre_px(found.t_m2c) - centre_px(T_TRUE)) < 0.5
+    assert found.scale == pytest.approx(distance_factor, abs=0.025)
+    assert found.gain >= 0.0
+
+
+def test_a_near_object_is_refined_on_the_reduced_window() -> None:
+    """The silhouette spans ~330 px, more than ``max_side_px``: the search runs on a reduced image."""
+    mesh = cuboid()
+    t_true = np.array([10.0, 5.0, 260.0])
+    image = render(mesh, R_TRUE, t_true, seed=1)
+    t_est = t_true * 1.05
+    found = refine_translation(image, mesh, K, R_TRUE, t_est, RefineConfig(max_side_px=160))
+    assert np.linalg.norm(found.t_m2c) / np.linalg.norm(t_true) == pytest.approx(1.0, abs=0.006)
+
+
+def test_an_image_without_contrast_leaves_the_pose_where_it_is() -> None:
+    """Every hypothesis scores alike on a flat image: the search keeps the nearest, the pose itself."""
+    image = np.full((H, W, 3), 128, dtype=np.uint8)
+    found = refine_translation(image, cuboid(), K, R_TRUE, T_TRUE)
+    np.testing.assert_allclose(found.t_m2c, T_TRUE, atol=1e-9)
+    assert found.scale == 1.0
+    assert found.gain == 0.0
+
+
+def test_the_search_range_bounds_the_distance_change() -> None:
+    mesh = cuboid()
+    image = render(mesh, R_TRUE, T_TRUE)
+    cfg = RefineConfig(scale_range=0.03)
+    found = refine_translation(image, mesh, K, R_TRUE, T_TRUE * 1.2, cfg)
+    assert 1.2 / 1.03 - 1e-6 <= np.linalg.norm(found.t_m2c) / np.linalg.norm(T_TRUE) <= 1.2 / 0.97 + 1e-6
+
+
+def test_silhouettes_too_small_or_behind_the_camera_are_refused() -> None:
+    image = np.zeros((H, W, 3), dtype=np.uint8)
+    with pytest.raises(TooSmallToRefineError):
+        refine_translation(image, cuboid(), K, R_TRUE, np.array([0.0, 0.0, 20000.0]))
+    with pytest.raises(SilhouetteError):
+        refine_translation(image, cuboid(), K, R_TRUE, np.array([0.0, 0.0, 30.0]))
+
+
+def test_colour_separation_on_hand_computed_splits() -> None:
+    codes = np.array([0, 0, 1, 1])
+    inside = np.array([1.0, 1.0, 0.0, 0.0], np.float32)
+    assert colour_separation(codes, 2, inside, 1.0 - inside) == pytest.approx(0.0)
+    half = np.full(4, 0.5, np.float32)  # both regions hold half a pixel of each: 2 regions x 2 bins x 1 log(1 / 2)
+    assert colour_separation(codes, 2, half, half) == pytest.approx(-4 * np.log(2), rel=1e-6)
+    mixed = np.array([1.0, 0.0, 1.0, 0.0], np.float32)
+    assert colour_separation(codes, 2, mixed, 1.0 - mixed) == pytest.approx(-4 * np.log(2))
+    # pixels in neither region do not count: the pure split of the other two
+    assert colour_separation(codes, 2, np.array([1.0, 0, 0, 0], np.float32), np.array([0, 0, 1.0, 0], np.float32)) == 0
+
+
+def test_signed_distance_is_positive_inside_and_fractional_at_the_boundary() -> None:
+    cover = np.zeros((20, 20), np.float32)
+    cover[5:15, 5:15] = 1.0
+    cover[5:15, 15] = 0.3  # the boundary crosses column 15
+    sd = signed_distance(cover)
+    assert sd[10, 10] == pytest.approx(4.5)  # 5 pixels from the outside, the edge half a pixel before
+    assert sd[10, 15] == pytest.approx(-0.2)
+    assert sd[10, 2] == pytest.approx(-2.5)
+    assert (sd[cover == 1.0] > 0).all()
+    assert (sd[cover == 0.0] < 0).all()
+
+
+def test_the_relative_band_is_a_fraction_of_the_square_root_of_the_projected_area() -> None:
+    square = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0], [20.0, 20.0]])
+    assert relative_band_px(square, 0.7) == 28
+    assert relative_band_px(square * 2.0, 0.7) == 56
+    assert relative_band_px(np.zeros((3, 2)), 0.7) == 1
+
+
+def test_a_five_percent_distance_error_shrinks_near_and_far() -> None:
+    """The band scales with the object, so the search works at 500 and 1100 mm alike (what is left is the
+    criterion's bias of a fraction of a pixel at the boundary, relatively larger for the smaller silhouette)."""
+    mesh = cuboid()
+    for t_true, tolerance in ((np.array([20.0, -10.0, 500.0]), 0.02), (np.array([20.0, -10.0, 1100.0]), 0.03)):
+        image = render(mesh, R_TRUE, t_true, seed=2)
+        found = refine_translation(image, mesh, K, R_TRUE, 1.05 * t_true)
+        assert abs(np.linalg.norm(found.t_m2c) / np.linalg.norm(t_true) - 1.0) < tolerance
+
+
+def test_scaled_about_keeps_its_centre_and_translation_on_ray_sits_on_the_ray() -> None:
+    A = scaled_about(1.1, np.array([100.0, 50.0]), np.array([2.0, -1.0]))
+    np.testing.assert_allclose(A @ [100.0, 50.0, 1.0], [102.0, 49.0])
+    np.testing.assert_allclose(A @ [110.0, 50.0, 1.0], [113.0, 49.0])
+    t = translation_on_ray(K, (400.0, 120.0), 900.0)
+    assert np.linalg.norm(t) == pytest.approx(900.0)
+    np.testing.assert_allclose(centre_px(t), [400.0, 120.0], atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"colour_levels": 24}, {"colour_levels": 512}, {"band_px": 0}, {"coarse_rounds": 0}, {"fine_rounds": -1},
+     {"scale_range": 1.0}, {"scale_step": 0.0}, {"blur_sigma_px": -1.0}, {"max_side_px": 8},
+     {"band_px": None, "band_fraction": 0.0}],
+)  # fmt: skip
+def test_invalid_configs_are_refused(bad: dict) -> None:
+    with pytest.raises(ValueError, match=r"colour_levels|invalid|steps"):
+        RefineConfig(**bad)

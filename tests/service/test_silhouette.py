@@ -1,0 +1,70 @@
+"""Silhouette coverage: the pixel convention, fractional coverage at edges, and what cannot be drawn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R
+from service.ply import TriangleMesh
+from service.silhouette import SilhouetteError, Window, bounding_window, coverage, projected_vertices
+
+SQUARE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def square(x0: float, y0: float, side: float) -> tuple[TriangleMesh, np.ndarray]:
+    uv = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
+    return TriangleMesh(vertices=np.zeros((4, 3)), faces=SQUARE_FACES), uv
+
+
+@pytest.mark.parametrize("supersample", [4, 8])
+def test_a_square_on_pixel_edges_covers_its_pixels_and_at_most_a_fine_pixel_more(supersample: int) -> None:
+    """Pixel (u, v) covers [u - 0.5, u + 0.5): a square from 9.5 to 19.5 covers pixels 10..19, and the fill's
+    growth (the module docstring) at most one fine pixel of their neighbours."""
+    mesh, uv = square(9.5, 9.5, 10.0)
+    cov = coverage(mesh, uv, Window(0, 0, 30, 30), supersample)
+    inside = np.zeros((30, 30), dtype=bool)
+    inside[10:20, 10:20] = True
+    assert cov[inside].min() == 1.0
+    assert cov[~inside].max() <= 1.0 / supersample + 1.0 / 255  # coverage is averaged in uint8
+    assert cov.sum() == pytest.approx(100.0, abs=4 * 10.0 / supersample + 1e-3)
+
+
+@pytest.mark.parametrize("supersample", [1, 4, 8])
+def test_coverage_sums_to_the_area_within_the_fill_error(supersample: int) -> None:
+    mesh, uv = square(10.3, 7.8, 23.4)
+    cov = coverage(mesh, uv, Window(0, 0, 50, 50), supersample)
+    area, perimeter = 23.4**2, 4 * 23.4
+    assert abs(cov.sum() - area) <= perimeter / supersample + 1.0
+    assert cov.min() >= 0.0
+    assert cov.max() <= 1.0
+
+
+def test_finer_fills_get_closer_to_the_area() -> None:
+    mesh, uv = square(10.3, 7.8, 23.4)
+    errors = [abs(coverage(mesh, uv, Window(0, 0, 50, 50), s).sum() - 23.4**2) for s in (1, 8)]
+    assert errors[1] < errors[0]
+
+
+def test_the_window_offsets_the_drawing() -> None:
+    mesh, uv = square(20.0, 30.0, 8.0)
+    whole = coverage(mesh, uv, Window(0, 0, 60, 60), 4)
+    part = coverage(mesh, uv, Window(12, 25, 40, 45), 4)
+    np.testing.assert_allclose(part, whole[25:45, 12:40], atol=1e-6)
+
+
+def test_bounding_window_is_clipped_to_the_image() -> None:
+    w = bounding_window(np.array([[5.2, 10.0], [30.0, 470.0]]), 10, (480, 640))
+    assert (w.x0, w.y0, w.x1, w.y1) == (0, 0, 41, 480)
+    assert w.shape == (480, 41)
+
+
+def test_projected_vertices_are_the_projection_and_refuse_points_behind_the_camera() -> None:
+    K = K_from_intrinsics(572.4, 573.6, 325.3, 242.0)
+    corners = bbox_corners((-50.0, -30.0, -20.0), (50.0, 30.0, 20.0))
+    mesh = TriangleMesh(vertices=corners, faces=np.array([[0, 1, 2]]))
+    R = quat_wxyz_to_R((0.9, 0.1, -0.3, 0.2))
+    t = np.array([10.0, -5.0, 600.0])
+    np.testing.assert_allclose(projected_vertices(mesh, K, R, t), project(corners, K, R, t))
+    with pytest.raises(SilhouetteError):
+        projected_vertices(mesh, K, R, np.array([0.0, 0.0, 30.0]))
