@@ -234,6 +234,8 @@ def refine_translation(
     uv = projected_vertices(mesh, K, R_m2c, t)
     band_px = relative_band_px(uv, config.band_fraction) if config.band_px is None else config.band_px
     outer = bounding_window(uv, band_px + 2, (H, W))
+    if min(outer.shape) < 1:
+        raise TooSmallToRefineError("the silhouette lies outside the image")
     f = min(1.0, config.max_side_px / max(outer.shape))
     band = max(1, round(band_px * f))
     window = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))

@@ -95,6 +95,9 @@ def test_silhouettes_too_small_or_behind_the_camera_are_refused() -> None:
         refine_translation(image, cuboid(), K, R_TRUE, np.array([0.0, 0.0, 20000.0]))
     with pytest.raises(SilhouetteError):
         refine_translation(image, cuboid(), K, R_TRUE, np.array([0.0, 0.0, 30.0]))
+    for off_image in ([5000.0, 0.0, 700.0], [0.0, -4000.0, 700.0], [5000.0, -4000.0, 700.0]):  # wholly off the frame
+        with pytest.raises(TooSmallToRefineError):
+            refine_translation(image, cuboid(), K, R_TRUE, np.array(off_image))
 
 
 def test_colour_separation_on_hand_computed_splits() -> None:
