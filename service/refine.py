@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from service.geometry import project
 from service.ply import TriangleMesh
 from service.silhouette import Window, bounding_window, coverage, projected_vertices
 
@@ -251,11 +252,15 @@ def refine_translation(
     domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
     search = _Search(cover, codes, domain, config.exclusion_px * f)
 
-    c_img = (K @ t)[:2] / t[2]
+    c_img = project(np.zeros((1, 3)), K, np.eye(3), t)[0]
     c = (c_img - (outer.x0, outer.y0) + 0.5) * f - 0.5
+    scores: dict[tuple[float, float, float], float] = {}  # each round revisits the best so far
 
     def score(k: float, d: NDArray[np.float64]) -> float:
-        return search.score(scaled_about(k, c, d), k)
+        key = (round(k, 9), round(float(d[0]), 9), round(float(d[1]), 9))
+        if key not in scores:
+            scores[key] = search.score(scaled_about(k, c, d), k)
+        return scores[key]
 
     lo, hi = 1.0 - config.scale_range - 1e-9, 1.0 + config.scale_range + 1e-9
     shift_limit = config.shift_range_px * f + 1e-9
