@@ -24,6 +24,7 @@ from service.batching import DynamicBatcher
 from service.errors import NotReadyError, UnknownObjectError, install_error_handler
 from service.estimator import CalibrationMismatchError, EstimatorConfig, PoseEstimator
 from service.model import ModelLoadError, OnnxModel, find_model_files
+from service.refine import RefineConfig
 from service.routes import health, metrics, models, pose
 from service.schemas import PoseJSONRequest
 from service.settings import Settings
@@ -113,6 +114,7 @@ class ModelRegistry:
                     detect_candidates=s.detect_candidates,
                     aggregation=s.aggregation,
                     refine=s.refine,
+                    refine_config=RefineConfig(rotation=s.refine_rotation),
                 ).for_model(model.meta)
                 try:
                     mesh = model.load_mesh() if config.refine else None

@@ -39,8 +39,9 @@ least squares, each corner weighted by the calibrated error of its depth rank un
 (:mod:`service.corner_noise`), so the hidden far corners count less. ``"multi"`` poses are not reweighted.
 
 **Silhouette refinement** (``EstimatorConfig.refine``, needs the object's mesh, beyond the paper): every final
-pose's translation is refined on the image's colours, the rotation kept (:mod:`service.refine`): the distance
-and the image position that best separate the silhouette's colours from the background's
+pose's translation is refined on the image's colours (:mod:`service.refine`): the distance and the image
+position that best separate the silhouette's colours from the background's; with ``refine_config.rotation`` the
+rotation about the camera's x and y axes after it, then the translation again (otherwise the rotation is kept)
 (``PoseResult.refined``; ``corners_2d`` stay the heatmap peaks the pose was solved with). Where the
 silhouette cannot be drawn or is too small to refine (:class:`service.silhouette.SilhouetteError`,
 :class:`service.refine.TooSmallToRefineError`) the pose stands unrefined, with ``refined`` false. The score is
@@ -100,7 +101,7 @@ from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.patches import extract_patches, normalise
 from service.ply import TriangleMesh
 from service.pnp import PnPConfig, PnPError, solve_pnp
-from service.refine import RefineConfig, TooSmallToRefineError, refine_translation
+from service.refine import RefineConfig, TooSmallToRefineError, refine_rotation, refine_translation
 from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
 from service.sampling import (
     NoEvidenceError,
@@ -464,14 +465,19 @@ class PoseEstimator:
     ) -> PoseResult:
         """``pose`` with its translation refined on the image (:mod:`service.refine`); ``pose`` itself where its
         silhouette cannot be drawn or is too small (module docstring)."""
+        cfg = self.config.refine_config
         tr = time.perf_counter()
         try:
-            found = refine_translation(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, self.config.refine_config)
+            t = refine_translation(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, cfg).t_m2c
+            R = pose.R_m2c
+            if cfg.rotation:
+                R = refine_rotation(image_rgb, mesh, K, R, t, cfg)
+                t = refine_translation(image_rgb, mesh, K, R, t, cfg).t_m2c
         except (SilhouetteError, TooSmallToRefineError):
             return pose
         finally:
             timings.refine_ms += (time.perf_counter() - tr) * 1e3
-        return dataclasses.replace(pose, t_m2c=found.t_m2c, refined=True)
+        return dataclasses.replace(pose, R_m2c=R, t_m2c=t, refined=True)
 
     def _pose_in_region(
         self,

@@ -1,4 +1,4 @@
-"""Silhouette refinement of a pose's translation (beyond the paper): the distance from the image's colours.
+"""Silhouette refinement of a pose (beyond the paper): the distance, then the rotation, from the image's colours.
 
 Why: the patch networks' rotations and viewing rays are right, their distances are not: on the bundled
 models' unoccluded test renders AD{D|I} < 10 % of the diameter holds for 0.94-0.99 of the poses once
@@ -30,6 +30,12 @@ them, ~0.5 % long or short without them). The band's width matters for the same 
 the object the outer region is the larger one; a width proportional to the apparent size keeps that balance the
 same at every distance. ``exclusion_px`` 0.75 and ``band_fraction`` 0.7 were the best of 0-1.5 px and 0.4-1.0 on
 the selection renders (docs/benchmark.md).
+
+:func:`refine_rotation` turns the rotation on the same score: the angles about the camera's x and y axes through
+the object's origin (those change the silhouette's shape; the bundled models' poses are a median ~6° off about
+them, under 1.5° about the viewing ray), a pattern search whose every hypothesis draws the silhouette anew, on the
+domain and colours of the pose it starts from. The estimator runs it after the translation and then refines the
+translation again (``RefineConfig.rotation``).
 
 Large silhouettes are searched on a reduced image (the window's longer side at most ``max_side_px``) so
 that the cost stays bounded; the coverage is fractional, so the scale still resolves below a pixel.
@@ -77,6 +83,11 @@ class RefineConfig:
         fine_scale_range, fine_scale_step, fine_shift_range_px, fine_shift_step_px: a fine round's grids.
         fine_rounds: fine rounds after the coarse ones, ``>= 0``.
         max_side_px: the search runs on the window reduced so that its longer side is at most this.
+        rotation: after the translation, also search the rotation about the camera's x and y axes through the
+            object's origin (:func:`refine_rotation`), then the translation again.
+        rotation_steps_deg: the rotation search's pattern steps, coarse to fine.
+        rotation_range_deg: each of the two angles stays within this.
+        rotation_supersample: fill factor of the silhouettes the rotation search draws (one per hypothesis).
     """
 
     band_px: int | None = None
@@ -98,6 +109,10 @@ class RefineConfig:
     fine_shift_step_px: float = 0.5
     fine_rounds: int = 2
     max_side_px: int = 240
+    rotation: bool = False
+    rotation_steps_deg: tuple[float, ...] = (2.0, 1.0, 0.5)
+    rotation_range_deg: float = 8.0
+    rotation_supersample: int = 2
 
     def __post_init__(self) -> None:
         levels = self.colour_levels
@@ -108,13 +123,17 @@ class RefineConfig:
             self.coarse_rounds,
             self.fine_rounds + 1,
             self.supersample,
+            self.rotation_supersample,
             self.max_side_px // 16,
         )
         if min(counts) < 1:
             raise ValueError(f"invalid refine config {self}")
         if not 0.0 < self.scale_range < 1.0 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
             raise ValueError(f"invalid refine config {self}")
-        for step in (self.scale_step, self.shift_step_px, self.fine_scale_step, self.fine_shift_step_px):
+        if not self.rotation_steps_deg or self.rotation_range_deg <= 0:
+            raise ValueError(f"invalid refine config {self}")
+        steps = (self.scale_step, self.shift_step_px, self.fine_scale_step, self.fine_shift_step_px)
+        for step in (*steps, *self.rotation_steps_deg):
             if step <= 0:
                 raise ValueError(f"grid steps must be > 0, got {self}")
 
@@ -185,7 +204,8 @@ def translation_on_ray(K: ArrayLike, image_xy: ArrayLike, distance_mm: float) ->
 
 
 class _Search:
-    """The scores of the ``(k, shift)`` hypotheses on one window (coordinates of the reduced window)."""
+    """The scores of hypotheses on one window (coordinates of the reduced window): warps of the pose's own silhouette
+    (:meth:`score`) or silhouettes drawn anew (:meth:`score_cover`), on the fixed domain and colours of the pose."""
 
     def __init__(
         self, cover: NDArray[np.float32], codes: NDArray[np.int64], domain: NDArray[np.bool_], exclusion_px: float
@@ -197,15 +217,62 @@ class _Search:
         self.domain = domain
         self.exclusion_px = exclusion_px
 
-    def score(self, A: NDArray[np.float64], k: float) -> float:
-        rows, cols = self.sd.shape
-        warped = cv2.warpAffine(self.sd, A.astype(np.float32), (cols, rows), flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-        sd = k * np.asarray(warped)[self.domain]  # distances scale with the silhouette
+    def _score_sd(self, sd: NDArray[np.float32]) -> float:
         m = self.exclusion_px
         inside = np.clip(sd - m + 0.5, 0.0, 1.0).astype(np.float32)
         outside = np.clip(-sd - m + 0.5, 0.0, 1.0).astype(np.float32)
         return colour_separation(self.codes, self.n_bins, inside, outside)
+
+    def score(self, A: NDArray[np.float64], k: float) -> float:
+        """The pose's silhouette mapped by the affine ``A`` (a scale ``k`` about a point and a shift)."""
+        rows, cols = self.sd.shape
+        warped = cv2.warpAffine(self.sd, A.astype(np.float32), (cols, rows), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+        return self._score_sd(k * np.asarray(warped)[self.domain])  # distances scale with the silhouette
+
+    def score_cover(self, cover: NDArray[np.float32]) -> float:
+        """Another silhouette of the window, drawn anew."""
+        return self._score_sd(signed_distance(cover)[self.domain])
+
+
+@dataclass(frozen=True)
+class _Window:
+    """What every search on one pose shares: the image window, its reduction ``f`` and the scores."""
+
+    outer: Window
+    f: float
+    reduced: Window
+    search: _Search
+
+    def local(self, uv: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Image pixels -> the reduced window's pixels (centres at integers in both)."""
+        return (uv - (self.outer.x0, self.outer.y0) + 0.5) * self.f - 0.5
+
+
+def _window(
+    image_rgb: NDArray[np.uint8], mesh: TriangleMesh, K: NDArray[np.float64], R: ArrayLike, t: NDArray[np.float64],
+    config: RefineConfig,
+) -> _Window:  # fmt: skip
+    """The search window of the pose ``(R, t)``; raises as :func:`refine_translation`."""
+    H, W = image_rgb.shape[:2]
+    uv = projected_vertices(mesh, K, R, t)
+    band_px = relative_band_px(uv, config.band_fraction) if config.band_px is None else config.band_px
+    outer = bounding_window(uv, band_px + 2, (H, W))
+    if min(outer.shape) < 1:
+        raise TooSmallToRefineError("the silhouette lies outside the image")
+    f = min(1.0, config.max_side_px / max(outer.shape))
+    band = max(1, round(band_px * f))
+    reduced = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))
+    cover = coverage(mesh, (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5, reduced, config.supersample)
+    if cover.sum() < MIN_SILHOUETTE_PX:
+        raise TooSmallToRefineError(f"the silhouette covers {cover.sum():.0f} px, under {MIN_SILHOUETTE_PX:.0f}")
+    crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])
+    if f < 1.0:
+        crop = np.asarray(cv2.resize(crop, (reduced.x1, reduced.y1), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    codes = colour_codes(crop, config.colour_levels, config.blur_sigma_px * f)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
+    domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
+    return _Window(outer, f, reduced, _Search(cover, codes, domain, config.exclusion_px * f))
 
 
 def _grid(centre: float, half_range: float, step: float) -> NDArray[np.float64]:
@@ -231,29 +298,11 @@ def refine_translation(
     """
     K = np.asarray(K, dtype=np.float64)
     t = np.asarray(t_m2c, dtype=np.float64).reshape(3)
-    H, W = image_rgb.shape[:2]
-    uv = projected_vertices(mesh, K, R_m2c, t)
-    band_px = relative_band_px(uv, config.band_fraction) if config.band_px is None else config.band_px
-    outer = bounding_window(uv, band_px + 2, (H, W))
-    if min(outer.shape) < 1:
-        raise TooSmallToRefineError("the silhouette lies outside the image")
-    f = min(1.0, config.max_side_px / max(outer.shape))
-    band = max(1, round(band_px * f))
-    window = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))
-    local_uv = (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5
-    cover = coverage(mesh, local_uv, window, config.supersample)
-    if cover.sum() < MIN_SILHOUETTE_PX:
-        raise TooSmallToRefineError(f"the silhouette covers {cover.sum():.0f} px, under {MIN_SILHOUETTE_PX:.0f}")
-    crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])
-    if f < 1.0:
-        crop = np.asarray(cv2.resize(crop, (window.x1, window.y1), interpolation=cv2.INTER_AREA), dtype=np.uint8)
-    codes = colour_codes(crop, config.colour_levels, config.blur_sigma_px * f)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
-    domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
-    search = _Search(cover, codes, domain, config.exclusion_px * f)
+    win = _window(image_rgb, mesh, K, R_m2c, t, config)
+    search, f = win.search, win.f
 
     c_img = project(np.zeros((1, 3)), K, np.eye(3), t)[0]
-    c = (c_img - (outer.x0, outer.y0) + 0.5) * f - 0.5
+    c = win.local(c_img[None])[0]
     scores: dict[tuple[float, float, float], float] = {}  # each round revisits the best so far
 
     def score(k: float, d: NDArray[np.float64]) -> float:
@@ -292,4 +341,50 @@ def refine_translation(
     best = score(k, d)
     shift_img = d / f
     t_new = translation_on_ray(K, c_img + shift_img, float(np.linalg.norm(t)) / k)
-    return Refinement(t_m2c=t_new, scale=k, shift_px=shift_img, gain=max(0.0, best - base) / float(domain.sum()))
+    n_domain = float(search.domain.sum())
+    return Refinement(t_m2c=t_new, scale=k, shift_px=shift_img, gain=max(0.0, best - base) / n_domain)
+
+
+def camera_axes_rotation(angles_deg: ArrayLike) -> NDArray[np.float64]:
+    """The rotation ``(3, 3)`` by ``(a_x, a_y)`` degrees about the camera's x and y axes (one axis-angle vector)."""
+    a = np.radians(np.asarray(angles_deg, dtype=np.float64).reshape(2))
+    R, _ = cv2.Rodrigues(np.array([a[0], a[1], 0.0]))
+    return np.asarray(R, dtype=np.float64)
+
+
+def refine_rotation(
+    image_rgb: NDArray[np.uint8],
+    mesh: TriangleMesh,
+    K: ArrayLike,
+    R_m2c: ArrayLike,
+    t_m2c: ArrayLike,
+    config: RefineConfig = RefineConfig(),
+) -> NDArray[np.float64]:
+    """The rotation ``(3, 3)`` refined on the image's colours, the translation kept: ``R(a) R_m2c`` for the angles
+    ``a`` about the camera's x and y axes through the object's origin (the rotations that change the silhouette's
+    shape, not its place) whose silhouette, drawn anew at ``rotation_supersample``, scores best on the pose's
+    domain; a pattern search in ``rotation_steps_deg``, each angle within ``rotation_range_deg``. Raises as
+    :func:`refine_translation`."""
+    K = np.asarray(K, dtype=np.float64)
+    t = np.asarray(t_m2c, dtype=np.float64).reshape(3)
+    R = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3)
+    win = _window(image_rgb, mesh, K, R, t, config)
+
+    def score(a: tuple[float, float]) -> float:
+        uv = projected_vertices(mesh, K, camera_axes_rotation(a) @ R, t)
+        return win.search.score_cover(coverage(mesh, win.local(uv), win.reduced, config.rotation_supersample))
+
+    best_a, best = (0.0, 0.0), score((0.0, 0.0))
+    limit = config.rotation_range_deg + 1e-9
+    for step in config.rotation_steps_deg:
+        moved = True
+        while moved:
+            moved = False
+            for da, db in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
+                a = (best_a[0] + da, best_a[1] + db)
+                if max(abs(a[0]), abs(a[1])) > limit:
+                    continue
+                s = score(a)
+                if s > best:
+                    best_a, best, moved = a, s, True
+    return camera_axes_rotation(best_a) @ R

@@ -57,6 +57,11 @@ class Settings(BaseSettings):
         description="refine each pose's translation on the image's colours around the object's silhouette "
         "(service.refine), for models that ship their mesh; others keep the patch network's translation",
     )
+    refine_rotation: bool = Field(
+        default=True,
+        description="with refine: also refine the rotation about the camera's x and y axes on the silhouette "
+        "(service.refine.refine_rotation; ~5x the refinement's time), then the translation again",
+    )
     detect_candidates: int = Field(
         default=3,
         ge=1,

@@ -62,6 +62,7 @@ from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
 from service.metadata import ModelMetadata
 from service.model import ModelLoadError, OnnxModel, find_model_files
+from service.refine import RefineConfig
 from service.sampling import NoLatticePointError, mask_centres
 from service.settings import Settings
 from training import metrics
@@ -995,6 +996,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "mesh, as the service does (default: %(default)s); --no-refine: the patch network's translation",
     )  # fmt: skip
     p.add_argument(
+        "--refine-rotation", action=argparse.BooleanOptionalAction, default=service["refine_rotation"].default,
+        help="with --refine, also refine the rotation about the camera's x and y axes on the silhouette, as the "
+        "service does with PATCHPOSE_REFINE_ROTATION (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
         "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
         help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
         "service does (default %(default)s); 1: the paper, the best detection score",
@@ -1025,6 +1031,7 @@ def main(argv: list[str]) -> int:
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
             refine=args.refine,
+            refine_config=RefineConfig(rotation=args.refine_rotation),
             detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,

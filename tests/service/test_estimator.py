@@ -26,6 +26,7 @@ from service.model import OnnxModel
 from service.patches import extract_patches, normalise
 from service.ply import TriangleMesh
 from service.pnp import PnPConfig
+from service.refine import RefineConfig, camera_axes_rotation
 from service.sampling import random_centres
 from service.silhouette import Window, coverage, projected_vertices
 from tests.onnx_fixture import BOX_FACES, build_fixture_model, fixture_metadata
@@ -559,6 +560,27 @@ def test_refinement_corrects_a_wrong_distance_end_to_end(pose: tuple[NDArray, ND
     np.testing.assert_array_equal(refined[0].corners_2d, plain[0].corners_2d)
     assert refined[0].score == plain[0].score
     assert timings.refine_ms > 0.0
+
+
+def test_the_rotation_search_turns_an_out_of_plane_error_back_end_to_end(pose: tuple[NDArray, NDArray]) -> None:
+    """The network's corners say the box is turned 4 degrees about the camera's x axis; with
+    ``RefineConfig.rotation`` the silhouette turns it back, without it the rotation is the network's."""
+    meta = linemod_meta()
+    R, t = pose
+    image = image_with_object(meta, R, t)
+    region = centred_region(meta, R, t)
+    box = (region.x, region.y, region.w, region.h)
+    centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
+    oracle = CentresOracle(meta, camera_axes_rotation((4.0, 0.0)) @ R, t, centres)
+    results = {}
+    for rotation in (False, True):
+        config = EstimatorConfig(refine=True, refine_config=RefineConfig(rotation=rotation))
+        (results[rotation],), _ = PoseEstimator(meta, oracle, config, box_mesh(meta)).estimate(
+            image, region=region, centres=centres
+        )
+    assert rotation_angle_deg(results[False].R_m2c, R) > 3.5
+    assert rotation_angle_deg(results[True].R_m2c, R) < 1.5
+    assert results[True].refined
 
 
 def test_a_silhouette_too_small_to_refine_leaves_the_pose_unrefined(pose: tuple[NDArray, NDArray]) -> None:

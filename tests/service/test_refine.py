@@ -7,12 +7,14 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R
+from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R, rotation_angle_deg
 from service.ply import TriangleMesh
 from service.refine import (
     RefineConfig,
     TooSmallToRefineError,
+    camera_axes_rotation,
     colour_separation,
+    refine_rotation,
     refine_translation,
     relative_band_px,
     scaled_about,
@@ -154,8 +156,38 @@ def test_scaled_about_keeps_its_centre_and_translation_on_ray_sits_on_the_ray() 
     "bad",
     [{"colour_levels": 24}, {"colour_levels": 512}, {"band_px": 0}, {"coarse_rounds": 0}, {"fine_rounds": -1},
      {"scale_range": 1.0}, {"scale_step": 0.0}, {"blur_sigma_px": -1.0}, {"max_side_px": 8},
-     {"band_px": None, "band_fraction": 0.0}],
+     {"band_px": None, "band_fraction": 0.0}, {"rotation_steps_deg": ()}, {"rotation_range_deg": 0.0},
+     {"rotation_supersample": 0}],
 )  # fmt: skip
 def test_invalid_configs_are_refused(bad: dict) -> None:
     with pytest.raises(ValueError, match=r"colour_levels|invalid|steps"):
         RefineConfig(**bad)
+
+
+def test_a_wrong_out_of_plane_rotation_is_recovered() -> None:
+    """The silhouette of a box turned 4 degrees about the camera's x axis and -3 about its y axis is not the image's:
+    the rotation search turns it back (to within a step of the finest pattern)."""
+    mesh = cuboid()
+    image = render(mesh, R_TRUE, T_TRUE)
+    wrong = camera_axes_rotation((4.0, -3.0)) @ R_TRUE
+    found = refine_rotation(image, mesh, K, wrong, T_TRUE)
+    assert rotation_angle_deg(wrong, R_TRUE) > 4.5
+    assert rotation_angle_deg(found, R_TRUE) < 1.0
+    np.testing.assert_allclose(found @ found.T, np.eye(3), atol=1e-9)
+
+
+def test_the_rotation_search_keeps_the_pose_on_a_flat_image_and_within_its_range() -> None:
+    flat = np.full((H, W, 3), 128, dtype=np.uint8)
+    np.testing.assert_allclose(refine_rotation(flat, cuboid(), K, R_TRUE, T_TRUE), R_TRUE, atol=1e-12)
+    mesh = cuboid()
+    image = render(mesh, R_TRUE, T_TRUE)
+    wrong = camera_axes_rotation((6.0, 0.0)) @ R_TRUE
+    found = refine_rotation(image, mesh, K, wrong, T_TRUE, RefineConfig(rotation_range_deg=2.0))
+    assert rotation_angle_deg(found, wrong) <= 2.0 + 1e-6
+
+
+def test_camera_axes_rotation_is_the_identity_at_zero_and_turns_about_x_and_y() -> None:
+    np.testing.assert_allclose(camera_axes_rotation((0.0, 0.0)), np.eye(3), atol=1e-12)
+    R = camera_axes_rotation((90.0, 0.0))
+    np.testing.assert_allclose(R @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], atol=1e-12)  # y turns into z about x
+    assert rotation_angle_deg(camera_axes_rotation((3.0, 4.0)), np.eye(3)) == pytest.approx(5.0)
