@@ -530,6 +530,14 @@ class CentresOracle(Oracle):
         return out
 
 
+def object_scene(meta: ModelMetadata, R: NDArray, t: NDArray) -> tuple[NDArray[np.uint8], Region, NDArray[np.int64]]:
+    """:func:`image_with_object` at ``(R, t)``, the region centred on it and 64 patch centres in that region."""
+    region = centred_region(meta, R, t)
+    box = (region.x, region.y, region.w, region.h)
+    centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
+    return image_with_object(meta, R, t), region, centres
+
+
 def test_refinement_needs_a_mesh_and_for_model_keeps_it_only_for_models_that_name_one() -> None:
     meta = linemod_meta()
     with pytest.raises(ValueError, match="mesh"):
@@ -543,10 +551,7 @@ def test_refinement_corrects_a_wrong_distance_end_to_end(pose: tuple[NDArray, ND
     """The network's corners say 6 % too far; the image's silhouette says where the object is."""
     meta = linemod_meta()
     R, t = pose
-    image = image_with_object(meta, R, t)
-    region = centred_region(meta, R, t)
-    box = (region.x, region.y, region.w, region.h)
-    centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
+    image, region, centres = object_scene(meta, R, t)
     oracle = CentresOracle(meta, R, 1.06 * t, centres)
     plain, _ = PoseEstimator(meta, oracle).estimate(image, region=region, centres=centres)
     refined, timings = PoseEstimator(meta, oracle, EstimatorConfig(refine=True), box_mesh(meta)).estimate(
@@ -567,10 +572,7 @@ def test_the_rotation_search_turns_an_out_of_plane_error_back_end_to_end(pose: t
     ``RefineConfig.rotation`` the silhouette turns it back, without it the rotation is the network's."""
     meta = linemod_meta()
     R, t = pose
-    image = image_with_object(meta, R, t)
-    region = centred_region(meta, R, t)
-    box = (region.x, region.y, region.w, region.h)
-    centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
+    image, region, centres = object_scene(meta, R, t)
     oracle = CentresOracle(meta, camera_axes_rotation((4.0, 0.0)) @ R, t, centres)
     results = {}
     for rotation in (False, True):
