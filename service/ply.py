@@ -59,30 +59,27 @@ def _parse_header(lines: list[str], path: Path) -> tuple[str, list[_Element]]:
     if not lines or lines[0] != "ply":
         raise PlyError(f"{path}: not a PLY file")
     fmt = ""
-    elements: list[_Element] = []
-    props: list[tuple[str, str, str | None]] = []
+    parts: list[tuple[str, int, list[tuple[str, str, str | None]]]] = []  # an element's properties as they come
     for line in lines[1:]:
         words = line.split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
-        if words[0] == "format":
-            fmt = words[1]
-        elif words[0] == "element":
-            if elements:
-                elements[-1] = _Element(elements[-1].name, elements[-1].count, tuple(props))
-            elements.append(_Element(words[1], int(words[2]), ()))
-            props = []
-        elif words[0] == "property" and elements:
-            if words[1] == "list":
-                props.append((words[4], words[3], words[2]))
-            else:
-                props.append((words[2], words[1], None))
-        else:
+        if words[0] not in ("format", "element") and not (words[0] == "property" and parts):
             raise PlyError(f"{path}: unexpected header line {line!r}")
-    if elements:
-        elements[-1] = _Element(elements[-1].name, elements[-1].count, tuple(props))
+        try:
+            if words[0] == "format":
+                fmt = words[1]
+            elif words[0] == "element":
+                parts.append((words[1], int(words[2]), []))
+            elif words[1] == "list":
+                parts[-1][2].append((words[4], words[3], words[2]))
+            else:
+                parts[-1][2].append((words[2], words[1], None))
+        except (IndexError, ValueError) as exc:
+            raise PlyError(f"{path}: malformed header line {line!r}") from exc
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise PlyError(f"{path}: unknown PLY format {fmt!r}")
+    elements = [_Element(name, count, tuple(props)) for name, count, props in parts]
     for e in elements:
         for _, value_type, count_type in e.properties:
             for ty in (value_type, count_type):

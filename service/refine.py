@@ -25,11 +25,12 @@ about the image of its origin, to first order); the rotation is kept.
 
 Why the boundary is left out: its pixels mix the object's and the background's colours (the camera's blur, the
 renderer's anti-aliasing), and rare colours cost less in the smaller region, so counted they pull the boundary
-outwards and place the object too near (on the selection renders the median distance came out 1-2 % short with
-them, ~0.5 % long or short without them). The band's width matters for the same reason: against a band wide for
-the object the outer region is the larger one; a width proportional to the apparent size keeps that balance the
-same at every distance. ``exclusion_px`` 0.75 and ``band_fraction`` 0.7 were the best of 0-1.5 px and 0.4-1.0 on
-the selection renders (docs/benchmark.md).
+outwards and place the object too near (on the selection renders the median distance came out 1.2-2.0 % short
+with them, 0.1-0.7 % long with 0.75 px left out, 0.3-1.5 % long with 1.5 px). The band's width matters for the same
+reason: against a band wide for the object the outer region is the larger one; a width proportional to the apparent
+size keeps that balance the same at every distance. On the selection renders (540-1120 mm) bands of 0.5-1.0 times
+the object's size and a fixed 50 px were level within the noise; 0.7 is the default for being the same at every
+distance (docs/benchmark.md).
 
 :func:`refine_rotation` turns the rotation on the same score: the angles about the camera's x and y axes through
 the object's origin (those change the silhouette's shape; the bundled models' poses are a median ~6° off about
@@ -118,19 +119,12 @@ class RefineConfig:
         levels = self.colour_levels
         if not 2 <= levels <= 256 or levels & (levels - 1):
             raise ValueError(f"colour_levels must be a power of two in [2, 256], got {levels}")
-        counts = (
-            1 if self.band_px is None else self.band_px,
-            self.coarse_rounds,
-            self.fine_rounds + 1,
-            self.supersample,
-            self.rotation_supersample,
-            self.max_side_px // 16,
-        )
-        if min(counts) < 1:
+        positive_counts = (self.coarse_rounds, self.supersample, self.rotation_supersample)
+        if (self.band_px is not None and self.band_px < 1) or min(positive_counts) < 1 or self.fine_rounds < 0:
             raise ValueError(f"invalid refine config {self}")
-        if not 0.0 < self.scale_range < 1.0 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
+        if self.max_side_px < 16 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
             raise ValueError(f"invalid refine config {self}")
-        if not self.rotation_steps_deg or self.rotation_range_deg <= 0:
+        if not 0.0 < self.scale_range < 1.0 or not self.rotation_steps_deg or self.rotation_range_deg <= 0:
             raise ValueError(f"invalid refine config {self}")
         steps = (self.scale_step, self.shift_step_px, self.fine_scale_step, self.fine_shift_step_px)
         for step in (*steps, *self.rotation_steps_deg):
@@ -246,7 +240,12 @@ class _Window:
 
     def local(self, uv: NDArray[np.float64]) -> NDArray[np.float64]:
         """Image pixels -> the reduced window's pixels (centres at integers in both)."""
-        return (uv - (self.outer.x0, self.outer.y0) + 0.5) * self.f - 0.5
+        return reduced_pixels(uv, self.outer, self.f)
+
+
+def reduced_pixels(uv: NDArray[np.float64], outer: Window, f: float) -> NDArray[np.float64]:
+    """Image pixels ``uv`` (N, 2) -> the pixels of the window ``outer`` resized by ``f`` (centres at integers)."""
+    return (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5
 
 
 def _window(
@@ -263,7 +262,7 @@ def _window(
     f = min(1.0, config.max_side_px / max(outer.shape))
     band = max(1, round(band_px * f))
     reduced = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))
-    cover = coverage(mesh, (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5, reduced, config.supersample)
+    cover = coverage(mesh, reduced_pixels(uv, outer, f), reduced, config.supersample)
     if cover.sum() < MIN_SILHOUETTE_PX:
         raise TooSmallToRefineError(f"the silhouette covers {cover.sum():.0f} px, under {MIN_SILHOUETTE_PX:.0f}")
     crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])

@@ -18,13 +18,11 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from service.geometry import project, transform
+from service.geometry import project
 from service.ply import TriangleMesh
 
 FILL_SHIFT_BITS = 4
 """Fractional bits of the vertex coordinates handed to ``cv2.fillPoly``."""
-MIN_DEPTH_MM = 1.0
-"""Vertices nearer the camera than this cannot be drawn (the silhouette is not a projection's any more)."""
 
 
 class SilhouetteError(ValueError):
@@ -47,10 +45,12 @@ class Window:
 
 
 def projected_vertices(mesh: TriangleMesh, K: ArrayLike, R_m2c: ArrayLike, t_m2c: ArrayLike) -> NDArray[np.float64]:
-    """The mesh's vertices projected to pixels, ``(N, 2)``; :class:`SilhouetteError` if one is not in front."""
-    if not (transform(mesh.vertices, R_m2c, t_m2c)[:, 2] > MIN_DEPTH_MM).all():
-        raise SilhouetteError("part of the object is at or behind the camera")
-    return project(mesh.vertices, K, R_m2c, t_m2c)
+    """The mesh's vertices projected to pixels, ``(N, 2)``; :class:`SilhouetteError` if one is not in front (a vertex
+    just in front projects far out, and :func:`coverage` refuses it)."""
+    try:
+        return project(mesh.vertices, K, R_m2c, t_m2c)
+    except ValueError as exc:
+        raise SilhouetteError(f"part of the object is at or behind the camera: {exc}") from exc
 
 
 def bounding_window(uv: NDArray[np.float64], margin_px: int, image_hw: tuple[int, int]) -> Window:

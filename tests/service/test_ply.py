@@ -73,6 +73,8 @@ def test_the_bundled_meshes_read_with_their_counts() -> None:
         (b"ply\nformat weird 1.0\nelement vertex 0\nelement face 0\nend_header\n", "format"),
         (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float128 x\nelement face 0\nend_header\n", "type"),
         (b"ply\nformat ascii 1.0\nbanana\nend_header\n", "unexpected header"),
+        (b"ply\nformat ascii 1.0\nelement vertex\nend_header\n", "malformed header"),
+        (b"ply\nformat ascii 1.0\nelement vertex many\nend_header\n", "malformed header"),
     ],
 )
 def test_malformed_files_raise_ply_error(tmp_path: Path, content: bytes, message: str) -> None:
