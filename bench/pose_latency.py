@@ -6,10 +6,10 @@ Prints the median wall-clock time of repeated requests (the first one, a warm-up
 server's own ``timings_ms`` of the last request, for a request with a ``region`` (the pose stage only)
 and one with detection in the loop; each for the paper's single pass (corners weighted alike, the best detection,
 no refinement) and for the service's default, the calibrated rescaled pass with the corners weighted by depth rank,
-the three best detections ranked by pose score and the silhouette refinement of the translation
-(``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the calibrations,
-``PATCHPOSE_DETECT_CANDIDATES``, ``PATCHPOSE_REFINE`` for models that ship their mesh), with their ratio from the
-same run.
+the three best detections ranked by pose score and the silhouette refinement with its rotation search and the
+mesh's parts of one colour (``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the
+calibrations, ``PATCHPOSE_DETECT_CANDIDATES``, ``PATCHPOSE_REFINE`` for models that ship their mesh), and the
+default without the parts (``PATCHPOSE_REFINE_PARTS=false``, the outline alone), with the ratios from the same run.
 """
 
 from __future__ import annotations
@@ -49,20 +49,25 @@ def main() -> None:
     args = p.parse_args()
     image = args.image.read_bytes()
     base = {"objects": args.object, "seed": "0"}
-    medians: dict[tuple[str, bool], float] = {}
-    paper = Settings(models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1, refine=False)
-    for default in (False, True):
-        settings = Settings(models_dir=args.models) if default else paper
+    medians: dict[tuple[str, str], float] = {}
+    variants = {
+        "single": Settings(
+            models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1, refine=False
+        ),
+        "outline": Settings(models_dir=args.models, refine_parts=False),
+        "default": Settings(models_dir=args.models),
+    }
+    for variant, settings in variants.items():
         with TestClient(create_app(settings)) as client:
             while client.get("/health/ready").status_code != 200:
                 time.sleep(0.2)
             for name, data in (("region", {**base, "region": args.region}), ("detection", base)):
-                medians[name, default], timings = measure(client, image, data, args.repeats)
+                medians[name, variant], timings = measure(client, image, data, args.repeats)
                 stages = ", ".join(f"{k} {v:.1f}" for k, v in timings.items())
-                label = f"{name} {'default' if default else 'single'}"
-                print(f"{label:18s} p50 {medians[name, default]:.0f} ms  ({stages})")
+                print(f"{name + ' ' + variant:18s} p50 {medians[name, variant]:.0f} ms  ({stages})")
     for name in ("region", "detection"):
-        print(f"{name}: default / single pass = {medians[name, True] / medians[name, False]:.2f}")
+        for other in ("single", "outline"):
+            print(f"{name}: default / {other} = {medians[name, 'default'] / medians[name, other]:.2f}")
 
 
 if __name__ == "__main__":

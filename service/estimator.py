@@ -98,10 +98,11 @@ from service.heatmaps import (
 )
 from service.hypotheses import CornerHypotheses, check_hypothesis_params, local_maxima, pose_from_hypotheses
 from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
+from service.parts import face_parts
 from service.patches import extract_patches, normalise
 from service.ply import TriangleMesh
 from service.pnp import PnPConfig, PnPError, solve_pnp
-from service.refine import RefineConfig, TooSmallToRefineError, refine_rotation, refine_translation
+from service.refine import RefineConfig, TooSmallToRefineError, refine_pose
 from service.rescale import debiased_translation, map_points, zoom_factor, zoomed_view
 from service.sampling import (
     NoEvidenceError,
@@ -364,6 +365,8 @@ class PoseEstimator:
         if config.refine and mesh is None:
             raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
         self._mesh = mesh if config.refine else None
+        parts = self._mesh is not None and config.refine_config.parts
+        self._face_parts = face_parts(self._mesh) if self._mesh is not None and parts else None
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -468,11 +471,7 @@ class PoseEstimator:
         cfg = self.config.refine_config
         tr = time.perf_counter()
         try:
-            t = refine_translation(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, cfg).t_m2c
-            R = pose.R_m2c
-            if cfg.rotation:
-                R = refine_rotation(image_rgb, mesh, K, R, t, cfg)
-                t = refine_translation(image_rgb, mesh, K, R, t, cfg).t_m2c
+            R, t = refine_pose(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, cfg, self._face_parts)
         except (SilhouetteError, TooSmallToRefineError):
             return pose
         finally:

@@ -1,14 +1,15 @@
 """Reading a triangle mesh from a PLY file (ASCII or binary) with numpy alone: what the runtime needs of a mesh.
 
-The runtime only needs the geometry (vertex positions, mm, and triangles) to draw an object's silhouette
-(:mod:`service.silhouette`); colours, normals and texture coordinates are read past. Polygons with more
+The runtime needs the geometry (vertex positions, mm, and triangles) to draw an object's silhouette
+(:mod:`service.silhouette`) and the vertex colours, where the file has them, to split it into parts of one
+colour (:mod:`service.parts`); normals and texture coordinates are read past. Polygons with more
 than three vertices are split into triangle fans. Training reads meshes with trimesh
 (``training.mesh``); the runtime keeps to numpy so that the service installs without it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,10 +42,35 @@ class PlyError(ValueError):
 
 @dataclass(frozen=True)
 class TriangleMesh:
-    """``vertices`` (N, 3) float64 in the file's units (mm for the project's meshes), ``faces`` (M, 3) int64."""
+    """``vertices`` (N, 3) float64 in the file's units (mm for the project's meshes), ``faces`` (M, 3) int64 and
+    ``colors`` (N, 3) uint8 RGB per vertex, ``None`` where the file has none. ``closed_outward``: every edge is
+    shared by exactly two triangles that run it in opposite directions and the enclosed volume is positive, i.e. the
+    surface is closed and its triangles wind counter-clockwise seen from outside (its back faces can be culled)."""
 
     vertices: NDArray[np.float64]
     faces: NDArray[np.int64]
+    colors: NDArray[np.uint8] | None = None
+    closed_outward: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "closed_outward", _closed_outward(self.vertices, self.faces))
+
+
+def _closed_outward(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> bool:
+    """See :class:`TriangleMesh`; vertices at the same position (to 1e-6 of the units) count as one, so that seams
+    of colour or texture coordinates do not open the surface."""
+    if len(faces) == 0:
+        return False
+    _, welded = np.unique(np.round(vertices, 6), axis=0, return_inverse=True)
+    f = welded.reshape(-1)[faces]
+    n = len(vertices)
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    codes = directed[:, 0] * n + directed[:, 1]
+    reverse = directed[:, 1] * n + directed[:, 0]
+    if len(np.unique(codes)) != len(codes) or not np.isin(reverse, codes).all():
+        return False
+    v0, v1, v2 = (vertices[faces[:, i]] for i in range(3))
+    return bool(np.einsum("ij,ij->", v0, np.cross(v1, v2)) > 0.0)  # six times the signed volume
 
 
 @dataclass(frozen=True)
@@ -159,4 +185,18 @@ def read_ply_mesh(path: Path) -> TriangleMesh:
     faces = _fan(parsed["face"])  # type: ignore[arg-type]
     if len(faces) == 0 or faces.min() < 0 or faces.max() >= len(vertices):
         raise PlyError(f"{path}: no triangles, or face indices outside the {len(vertices)} vertices")
-    return TriangleMesh(vertices=vertices, faces=faces)
+    return TriangleMesh(vertices=vertices, faces=faces, colors=_vertex_colors(vertex, path))
+
+
+def _vertex_colors(vertex: object, path: Path) -> NDArray[np.uint8] | None:
+    """The vertices' ``red``, ``green`` and ``blue`` (N, 3) uint8 where all three are there, else ``None``."""
+    if isinstance(vertex, np.ndarray):
+        names = set(vertex.dtype.names or ())
+    else:
+        names = set(vertex) if isinstance(vertex, dict) else set()
+    if not {"red", "green", "blue"} <= names:
+        return None
+    rgb = np.stack([np.asarray(vertex[k], dtype=np.float64) for k in ("red", "green", "blue")], axis=1)  # type: ignore[index]
+    if rgb.size and (rgb.min() < 0 or rgb.max() > 255):
+        raise PlyError(f"{path}: vertex colours outside 0-255")
+    return rgb.astype(np.uint8)

@@ -38,6 +38,18 @@ them, under 1.5° about the viewing ray), a pattern search whose every hypothesi
 domain and colours of the pose it starts from. The estimator runs it after the translation and then refines the
 translation again (``RefineConfig.rotation``).
 
+With ``RefineConfig.parts`` the inside is looked into as well: the mesh's parts of one colour
+(:mod:`service.parts`, from its vertex colours: the box's faces, the duck's belly and spots) are drawn with the
+silhouette (:func:`service.silhouette.coverage_and_parts`), and the score adds the information the part map carries
+about the colours of the pixels inside, ``sum_part sum_colour n log(n / N_part) - sum_colour n log(n / N_inside)``
+over colours at ``part_colour_levels`` per channel, the pixels next to another part left out. That term is taken
+per pixel, times the pose's silhouette area (``part_weight`` times it): in total it grows with the inside, rewards a
+larger silhouette and put the bundled objects 3-6 % too near. Where parts meet moves with every turn, the one
+about the viewing axis included, so the rotation search then turns about all three camera axes; on the held-out
+test renders the median rotation error of the box and the duck fell from 4.5-5.2 to 2.4-3.2 degrees and AD{D|I}
+rose on every model unoccluded (docs/benchmark.md). Meshes without vertex colours, or of one colour, are refined on
+the outline alone.
+
 Large silhouettes are searched on a reduced image (the window's longer side at most ``max_side_px``) so
 that the cost stays bounded; the coverage is fractional, so the scale still resolves below a pixel.
 Occluders inside the silhouette count as not the object's colours; the search range (``scale_range``,
@@ -54,8 +66,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.geometry import project
+from service.parts import face_parts
 from service.ply import TriangleMesh
-from service.silhouette import Window, bounding_window, coverage, projected_vertices
+from service.silhouette import (
+    Window,
+    bounding_window,
+    coverage,
+    coverage_and_parts,
+    front_facing,
+    projected_vertices,
+)
 
 MIN_SILHOUETTE_PX = 50.0
 """Silhouettes covering fewer pixels (in the search's resolution) are too small to refine."""
@@ -87,8 +107,12 @@ class RefineConfig:
         rotation: after the translation, also search the rotation about the camera's x and y axes through the
             object's origin (:func:`refine_rotation`), then the translation again.
         rotation_steps_deg: the rotation search's pattern steps, coarse to fine.
-        rotation_range_deg: each of the two angles stays within this.
+        rotation_range_deg: each angle of the rotation search stays within this.
         rotation_supersample: fill factor of the silhouettes the rotation search draws (one per hypothesis).
+        parts: also score the mesh's parts of one colour inside the silhouette (:mod:`service.parts`, meshes with
+            vertex colours; module docstring) and search the rotation about all three camera axes.
+        part_colour_levels: quantisation levels per RGB channel of the parts' term.
+        part_weight: the parts' term's weight (per pixel, times the pose's silhouette area).
     """
 
     band_px: int | None = None
@@ -114,11 +138,18 @@ class RefineConfig:
     rotation_steps_deg: tuple[float, ...] = (2.0, 1.0, 0.5)
     rotation_range_deg: float = 8.0
     rotation_supersample: int = 2
+    parts: bool = False
+    part_colour_levels: int = 8
+    part_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        levels = self.colour_levels
-        if not 2 <= levels <= 256 or levels & (levels - 1):
-            raise ValueError(f"colour_levels must be a power of two in [2, 256], got {levels}")
+        for levels in (self.colour_levels, self.part_colour_levels):
+            if not 2 <= levels <= 256 or levels & (levels - 1):
+                raise ValueError(
+                    f"colour_levels and part_colour_levels must be powers of two in [2, 256], got {levels}"
+                )
+        if self.part_weight < 0:
+            raise ValueError(f"invalid refine config {self}")
         positive_counts = (self.coarse_rounds, self.supersample, self.rotation_supersample)
         if (self.band_px is not None and self.band_px < 1) or min(positive_counts) < 1 or self.fine_rounds < 0:
             raise ValueError(f"invalid refine config {self}")
@@ -155,14 +186,24 @@ def colour_separation(
 ) -> float:
     """``sum_region sum_bin n log(n / N_region)`` of pixels with bins ``codes`` (N,) in ``[0, n_bins)``, each with
     weight ``inside`` (N,) in the inner region and ``outside`` (N,) in the outer one (module docstring)."""
-    total = 0.0
-    for w in (inside, outside):
-        h = np.bincount(codes, weights=w, minlength=n_bins)
-        n = h.sum()
-        h = h[h > 1e-9]
-        if n > 0:
-            total += float(np.sum(h * np.log(h / n)))
-    return total
+    h = np.stack([np.bincount(codes, weights=w, minlength=n_bins) for w in (inside, outside)])
+    return _separation(np.asarray(h, dtype=np.float64))
+
+
+def part_separation(
+    codes: NDArray[np.int64], n_bins: int, regions: NDArray[np.int64], weights: NDArray[np.float32], n_regions: int
+) -> float:
+    """:func:`colour_separation` over ``n_regions`` regions: pixel ``i`` (bins ``codes`` (N,)) counts with weight
+    ``weights[i]`` in region ``regions[i]`` in ``[0, n_regions)`` (the outside and the object's parts)."""
+    h = np.bincount(regions * n_bins + codes, weights=weights, minlength=n_regions * n_bins)
+    return _separation(np.asarray(h, dtype=np.float64).reshape(n_regions, n_bins))
+
+
+def _separation(h: NDArray[np.float64]) -> float:
+    """``sum_region sum_bin n log(n / N_region)`` of the weighted histograms ``h`` (regions, bins)."""
+    n = h.sum(axis=1, keepdims=True)
+    used = h > 1e-9
+    return float(np.sum(h[used] * np.log((h / np.maximum(n, 1e-300))[used])))
 
 
 def signed_distance(cover: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -197,36 +238,76 @@ def translation_on_ray(K: ArrayLike, image_xy: ArrayLike, distance_mm: float) ->
     return distance_mm * ray / np.linalg.norm(ray)
 
 
+def part_interiors(parts: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """The pixels of a part map ``(H, W)`` (0 off the object) on a part whose 3 x 3 neighbourhood meets no other
+    part: the boundaries between parts mix colours as the silhouette's do, and count in no part (the
+    silhouette's own boundary is the signed distance's to leave out)."""
+    p = parts.astype(np.uint8)
+    kernel = np.ones((3, 3), np.uint8)
+    highest = cv2.dilate(p, kernel)
+    lowest = cv2.erode(np.where(p > 0, p, 255).astype(np.uint8), kernel)
+    return np.asarray((p > 0) & (highest == lowest))
+
+
+def _compact(codes: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
+    """``codes`` (N,) renumbered ``0..B-1`` in order, and ``B``."""
+    used, compact = np.unique(codes, return_inverse=True)
+    return compact.astype(np.int64).reshape(-1), len(used)
+
+
 class _Search:
     """The scores of hypotheses on one window (coordinates of the reduced window): warps of the pose's own silhouette
-    (:meth:`score`) or silhouettes drawn anew (:meth:`score_cover`), on the fixed domain and colours of the pose."""
+    (:meth:`score`) or silhouettes drawn anew (:meth:`score_cover`), on the fixed domain and colours of the pose;
+    with ``parts`` (the pose's part map, :func:`service.silhouette.coverage_and_parts`) each part is a region."""
 
     def __init__(
-        self, cover: NDArray[np.float32], codes: NDArray[np.int64], domain: NDArray[np.bool_], exclusion_px: float
+        self,
+        cover: NDArray[np.float32],
+        codes: NDArray[np.int64],
+        domain: NDArray[np.bool_],
+        exclusion_px: float,
+        parts: NDArray[np.int64] | None = None,
+        part_codes: NDArray[np.int64] | None = None,
+        part_weight: float = 1.0,
     ) -> None:
         self.sd = signed_distance(cover)
-        used, compact = np.unique(codes[domain], return_inverse=True)
-        self.codes = compact.astype(np.int64).reshape(-1)
-        self.n_bins = len(used)
+        self.codes, self.n_bins = _compact(codes[domain])
         self.domain = domain
         self.exclusion_px = exclusion_px
+        self.parts = parts
+        self.part_codes = None if part_codes is None else _compact(part_codes[domain])
+        self.part_weight = part_weight
+        self.object_px = float(cover[domain].sum())
 
-    def _score_sd(self, sd: NDArray[np.float32]) -> float:
+    def _score_sd(self, sd: NDArray[np.float32], parts: NDArray[np.int64] | None) -> float:
         m = self.exclusion_px
         inside = np.clip(sd - m + 0.5, 0.0, 1.0).astype(np.float32)
         outside = np.clip(-sd - m + 0.5, 0.0, 1.0).astype(np.float32)
-        return colour_separation(self.codes, self.n_bins, inside, outside)
+        separation = colour_separation(self.codes, self.n_bins, inside, outside)
+        if parts is None or self.part_codes is None:
+            return separation
+        on_part = (inside * part_interiors(parts)[self.domain]).astype(np.float32)
+        codes, n_bins = self.part_codes
+        split = part_separation(codes, n_bins, parts[self.domain], on_part, int(parts.max(initial=0)) + 1)
+        whole = _separation(np.asarray(np.bincount(codes, weights=on_part, minlength=n_bins), dtype=np.float64)[None])
+        information = (split - whole) / max(float(on_part.sum()), 1.0)  # per pixel: no reward for a larger inside
+        return separation + self.part_weight * self.object_px * information
 
     def score(self, A: NDArray[np.float64], k: float) -> float:
         """The pose's silhouette mapped by the affine ``A`` (a scale ``k`` about a point and a shift)."""
         rows, cols = self.sd.shape
         warped = cv2.warpAffine(self.sd, A.astype(np.float32), (cols, rows), flags=cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-        return self._score_sd(k * np.asarray(warped)[self.domain])  # distances scale with the silhouette
+        parts = None
+        if self.parts is not None:
+            moved = cv2.warpAffine(self.parts.astype(np.uint8), A.astype(np.float32), (cols, rows),
+                                   flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)  # fmt: skip
+            parts = np.asarray(moved).astype(np.int64)
+        return self._score_sd(k * np.asarray(warped)[self.domain], parts)  # distances scale with the silhouette
 
-    def score_cover(self, cover: NDArray[np.float32]) -> float:
-        """Another silhouette of the window, drawn anew."""
-        return self._score_sd(signed_distance(cover)[self.domain])
+    def score_cover(self, cover: NDArray[np.float32], parts: NDArray[np.int64] | None = None) -> float:
+        """Another silhouette of the window, drawn anew (with its part map where the search has parts)."""
+        return self._score_sd(signed_distance(cover)[self.domain], parts)
 
 
 @dataclass(frozen=True)
@@ -237,6 +318,15 @@ class _Window:
     f: float
     reduced: Window
     search: _Search
+    face_labels: NDArray[np.int64] | None
+
+    def draw(
+        self, mesh: TriangleMesh, K: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64], ss: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.int64] | None]:
+        """The silhouette of the pose ``(R, t)`` on the reduced window at supersample ``ss``, and its part map where
+        the search has parts."""
+        uv = self.local(projected_vertices(mesh, K, R, t))
+        return _draw(mesh, uv, R, t, self.reduced, self.face_labels, ss)
 
     def local(self, uv: NDArray[np.float64]) -> NDArray[np.float64]:
         """Image pixels -> the reduced window's pixels (centres at integers in both)."""
@@ -248,12 +338,27 @@ def reduced_pixels(uv: NDArray[np.float64], outer: Window, f: float) -> NDArray[
     return (uv - (outer.x0, outer.y0) + 0.5) * f - 0.5
 
 
+def _draw(
+    mesh: TriangleMesh, uv: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64], window: Window,
+    face_labels: NDArray[np.int64] | None, supersample: int,
+) -> tuple[NDArray[np.float32], NDArray[np.int64] | None]:  # fmt: skip
+    """The silhouette of the mesh with vertices at ``uv`` (N, 2) px of ``window`` at the pose ``(R, t)``, and its
+    part map where ``face_labels`` (:func:`service.parts.face_parts`); a ``closed_outward`` mesh's back faces are
+    not drawn (they change neither)."""
+    drawn = front_facing(mesh, R, t) if mesh.closed_outward else None
+    if face_labels is None:
+        return coverage(mesh, uv, window, supersample, drawn), None
+    return coverage_and_parts(mesh, uv, mesh.vertices @ R[2] + t[2], face_labels, window, supersample, drawn)
+
+
 def _window(
     image_rgb: NDArray[np.uint8], mesh: TriangleMesh, K: NDArray[np.float64], R: ArrayLike, t: NDArray[np.float64],
-    config: RefineConfig,
+    config: RefineConfig, face_labels: NDArray[np.int64] | None,
 ) -> _Window:  # fmt: skip
-    """The search window of the pose ``(R, t)``; raises as :func:`refine_translation`."""
+    """The search window of the pose ``(R, t)`` (with parts where ``face_labels``); raises as
+    :func:`refine_translation`."""
     H, W = image_rgb.shape[:2]
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
     uv = projected_vertices(mesh, K, R, t)
     band_px = relative_band_px(uv, config.band_fraction) if config.band_px is None else config.band_px
     outer = bounding_window(uv, band_px + 2, (H, W))
@@ -262,7 +367,7 @@ def _window(
     f = min(1.0, config.max_side_px / max(outer.shape))
     band = max(1, round(band_px * f))
     reduced = Window(0, 0, max(1, round(outer.shape[1] * f)), max(1, round(outer.shape[0] * f)))
-    cover = coverage(mesh, reduced_pixels(uv, outer, f), reduced, config.supersample)
+    cover, parts = _draw(mesh, reduced_pixels(uv, outer, f), R, t, reduced, face_labels, config.supersample)
     if cover.sum() < MIN_SILHOUETTE_PX:
         raise TooSmallToRefineError(f"the silhouette covers {cover.sum():.0f} px, under {MIN_SILHOUETTE_PX:.0f}")
     crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])
@@ -271,7 +376,9 @@ def _window(
     codes = colour_codes(crop, config.colour_levels, config.blur_sigma_px * f)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
     domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
-    return _Window(outer, f, reduced, _Search(cover, codes, domain, config.exclusion_px * f))
+    part_codes = None if parts is None else colour_codes(crop, config.part_colour_levels, config.blur_sigma_px * f)
+    search = _Search(cover, codes, domain, config.exclusion_px * f, parts, part_codes, config.part_weight)
+    return _Window(outer, f, reduced, search, face_labels)
 
 
 def _grid(centre: float, half_range: float, step: float) -> NDArray[np.float64]:
@@ -289,15 +396,18 @@ def refine_translation(
     R_m2c: ArrayLike,
     t_m2c: ArrayLike,
     config: RefineConfig = RefineConfig(),
+    face_labels: NDArray[np.int64] | None = None,
 ) -> Refinement:
-    """The pose's translation refined on the image's colours (module docstring); the rotation is kept.
+    """The pose's translation refined on the image's colours (module docstring); the rotation is kept. With
+    ``config.parts`` the mesh's parts (``face_labels``, :func:`service.parts.face_parts` if not given) are regions
+    too.
 
     Raises :class:`service.silhouette.SilhouetteError` where the mesh cannot be drawn at the pose and
     :class:`TooSmallToRefineError` where its silhouette covers under ``MIN_SILHOUETTE_PX`` pixels of the image.
     """
     K = np.asarray(K, dtype=np.float64)
     t = np.asarray(t_m2c, dtype=np.float64).reshape(3)
-    win = _window(image_rgb, mesh, K, R_m2c, t, config)
+    win = _window(image_rgb, mesh, K, R_m2c, t, config, _labels(mesh, config, face_labels))
     search, f = win.search, win.f
 
     c_img = project(np.zeros((1, 3)), K, np.eye(3), t)[0]
@@ -344,10 +454,20 @@ def refine_translation(
     return Refinement(t_m2c=t_new, scale=k, shift_px=shift_img, gain=max(0.0, best - base) / n_domain)
 
 
+def _labels(mesh: TriangleMesh, config: RefineConfig, given: NDArray[np.int64] | None) -> NDArray[np.int64] | None:
+    """The face labels a search with ``config`` uses: none without ``config.parts``, else ``given`` or the mesh's."""
+    if not config.parts:
+        return None
+    return given if given is not None else face_parts(mesh)
+
+
 def camera_axes_rotation(angles_deg: ArrayLike) -> NDArray[np.float64]:
-    """The rotation ``(3, 3)`` by ``(a_x, a_y)`` degrees about the camera's x and y axes (one axis-angle vector)."""
-    a = np.radians(np.asarray(angles_deg, dtype=np.float64).reshape(2))
-    R, _ = cv2.Rodrigues(np.array([a[0], a[1], 0.0]))
+    """The rotation ``(3, 3)`` by ``(a_x, a_y)`` or ``(a_x, a_y, a_z)`` degrees about the camera's axes (one
+    axis-angle vector)."""
+    a = np.radians(np.asarray(angles_deg, dtype=np.float64).reshape(-1))
+    if len(a) not in (2, 3):
+        raise ValueError(f"need 2 or 3 angles, got {len(a)}")
+    R, _ = cv2.Rodrigues(np.append(a, [0.0] * (3 - len(a))))
     return np.asarray(R, dtype=np.float64)
 
 
@@ -358,32 +478,57 @@ def refine_rotation(
     R_m2c: ArrayLike,
     t_m2c: ArrayLike,
     config: RefineConfig = RefineConfig(),
+    face_labels: NDArray[np.int64] | None = None,
 ) -> NDArray[np.float64]:
     """The rotation ``(3, 3)`` refined on the image's colours, the translation kept: ``R(a) R_m2c`` for the angles
     ``a`` about the camera's x and y axes through the object's origin (the rotations that change the silhouette's
     shape, not its place) whose silhouette, drawn anew at ``rotation_supersample``, scores best on the pose's
-    domain; a pattern search in ``rotation_steps_deg``, each angle within ``rotation_range_deg``. Raises as
+    domain; a pattern search in ``rotation_steps_deg``, each angle within ``rotation_range_deg``. With
+    ``config.parts`` the parts are regions too (:func:`refine_translation`) and the angle about the camera's z
+    axis (the viewing direction, which turns the parts inside the silhouette) is searched as well. Raises as
     :func:`refine_translation`."""
     K = np.asarray(K, dtype=np.float64)
     t = np.asarray(t_m2c, dtype=np.float64).reshape(3)
     R = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3)
-    win = _window(image_rgb, mesh, K, R, t, config)
+    win = _window(image_rgb, mesh, K, R, t, config, _labels(mesh, config, face_labels))
 
-    def score(a: tuple[float, float]) -> float:
-        uv = projected_vertices(mesh, K, camera_axes_rotation(a) @ R, t)
-        return win.search.score_cover(coverage(mesh, win.local(uv), win.reduced, config.rotation_supersample))
+    def score(a: NDArray[np.float64]) -> float:
+        return win.search.score_cover(*win.draw(mesh, K, camera_axes_rotation(a) @ R, t, config.rotation_supersample))
 
-    best_a, best = (0.0, 0.0), score((0.0, 0.0))
+    n_axes = 3 if win.face_labels is not None else 2
+    best_a = np.zeros(n_axes)
+    best = score(best_a)
     limit = config.rotation_range_deg + 1e-9
     for step in config.rotation_steps_deg:
         moved = True
         while moved:
             moved = False
-            for da, db in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
-                a = (best_a[0] + da, best_a[1] + db)
-                if max(abs(a[0]), abs(a[1])) > limit:
+            for move in np.concatenate([np.eye(n_axes), -np.eye(n_axes)], axis=1).reshape(2 * n_axes, n_axes):
+                a = best_a + step * move  # +x, -x, +y, -y (, +z, -z)
+                if np.abs(a).max() > limit:
                     continue
                 s = score(a)
                 if s > best:
                     best_a, best, moved = a, s, True
     return camera_axes_rotation(best_a) @ R
+
+
+def refine_pose(
+    image_rgb: NDArray[np.uint8],
+    mesh: TriangleMesh,
+    K: ArrayLike,
+    R_m2c: ArrayLike,
+    t_m2c: ArrayLike,
+    config: RefineConfig = RefineConfig(),
+    face_labels: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The pose ``(R (3, 3), t (3,) mm)`` refined as the estimator does: the translation, and with
+    ``config.rotation`` then the rotation and the translation again (``face_labels``: as
+    :func:`refine_translation`). Raises as :func:`refine_translation`."""
+    labels = _labels(mesh, config, face_labels)
+    R = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3)
+    t = refine_translation(image_rgb, mesh, K, R, t_m2c, config, labels).t_m2c
+    if config.rotation:
+        R = refine_rotation(image_rgb, mesh, K, R, t, config, labels)
+        t = refine_translation(image_rgb, mesh, K, R, t, config, labels).t_m2c
+    return R, t

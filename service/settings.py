@@ -62,6 +62,12 @@ class Settings(BaseSettings):
         description="with refine: also refine the rotation about the camera's x and y axes on the silhouette "
         "(service.refine.refine_rotation; ~5x the refinement's time), then the translation again",
     )
+    refine_parts: bool = Field(
+        default=True,
+        description="with refine: score the mesh's parts of one colour (service.parts: faces, spots, labels) as "
+        "regions of their own too, and refine the rotation about the viewing axis as well; meshes without vertex "
+        "colours are refined on their outline alone",
+    )
     detect_candidates: int = Field(
         default=3,
         ge=1,

@@ -61,24 +61,94 @@ def bounding_window(uv: NDArray[np.float64], margin_px: int, image_hw: tuple[int
     return Window(max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]), W), min(int(hi[1]), H))
 
 
-def coverage(mesh: TriangleMesh, uv: NDArray[np.float64], window: Window, supersample: int) -> NDArray[np.float32]:
+def _fixed_point(uv: NDArray[np.float64], window: Window, s: int) -> NDArray[np.int64]:
+    """``uv`` (N, 2) image px -> the fixed-point coordinates ``cv2.fillPoly`` takes on ``window`` at ``s`` x."""
+    local = (uv - (window.x0, window.y0) + 0.5) * s - 0.5  # fine-pixel centres at integers, as the coarse ones
+    fixed = np.round(local * (1 << FILL_SHIFT_BITS)).astype(np.int64)
+    if np.abs(fixed).max(initial=0) >= (1 << 31) - 1:
+        raise SilhouetteError("projected vertices too far outside the image to draw")
+    return fixed
+
+
+def front_facing(mesh: TriangleMesh, R_m2c: ArrayLike, t_m2c: ArrayLike) -> NDArray[np.bool_]:
+    """Per triangle ``(M,)`` whether it faces the camera at the pose (its counter-clockwise normal points towards the
+    camera centre); for a ``closed_outward`` mesh these alone make the silhouette and the visible surface."""
+    P = mesh.vertices @ np.asarray(R_m2c, dtype=np.float64).reshape(3, 3).T + np.asarray(t_m2c, dtype=np.float64)
+    p0, p1, p2 = (P[mesh.faces[:, i]] for i in range(3))
+    return np.asarray(np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), p0) < 0.0)
+
+
+def coverage(
+    mesh: TriangleMesh,
+    uv: NDArray[np.float64],
+    window: Window,
+    supersample: int,
+    drawn: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float32]:
     """Per pixel of ``window`` the covered fraction in ``[0, 1]`` ``(rows, columns)`` float32 of the triangles
-    ``mesh.faces`` with vertices at ``uv`` (N, 2) px (:func:`projected_vertices`)."""
+    ``mesh.faces`` (those where ``drawn`` (M,), all without it) with vertices at ``uv`` (N, 2) px
+    (:func:`projected_vertices`)."""
     if supersample < 1:
         raise ValueError(f"supersample must be >= 1, got {supersample}")
     rows, cols = window.shape
     if rows <= 0 or cols <= 0:
         return np.zeros((max(rows, 0), max(cols, 0)), dtype=np.float32)
     s = supersample
-    local = (uv - (window.x0, window.y0) + 0.5) * s - 0.5  # fine-pixel centres at integers, as the coarse ones
-    fixed = np.round(local * (1 << FILL_SHIFT_BITS)).astype(np.int64)
-    limit = (1 << 31) - 1
-    if np.abs(fixed).max(initial=0) >= limit:
-        raise SilhouetteError("projected vertices too far outside the image to draw")
+    fixed = _fixed_point(uv, window, s)
     fine = np.zeros((rows * s, cols * s), dtype=np.uint8)
-    for tri in fixed[mesh.faces].astype(np.int32):  # one call per triangle: a single fillPoly of many overlapping
+    faces = mesh.faces if drawn is None else mesh.faces[drawn]
+    for tri in fixed[faces].astype(np.int32):  # one call per triangle: a single fillPoly of many overlapping
         cv2.fillConvexPoly(fine, tri, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT_BITS)  # ones leaves holes
     if s == 1:
         return (fine > 0).astype(np.float32)
     coarse = cv2.resize(fine, (cols, rows), interpolation=cv2.INTER_AREA)
     return coarse.astype(np.float32) / 255.0
+
+
+def coverage_and_parts(
+    mesh: TriangleMesh,
+    uv: NDArray[np.float64],
+    depth_mm: NDArray[np.float64],
+    face_parts: NDArray[np.int64],
+    window: Window,
+    supersample: int,
+    drawn: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """:func:`coverage` and per pixel the part ``(rows, columns)`` (``face_parts`` (M,) in ``[1, 255]``, 0 off the
+    object) most of the pixel shows, of the triangles nearest the camera: the triangles are filled far to near by
+    their vertices' mean depth ``depth_mm`` (N,) (the painter's order, exact for the convex parts of a mesh), so the
+    nearer overwrite the farther, and each pixel takes the commonest label of its ``supersample^2`` fine pixels
+    (ties to the lower label, 0 first). ``drawn``: as :func:`coverage`."""
+    if supersample < 1:
+        raise ValueError(f"supersample must be >= 1, got {supersample}")
+    if face_parts.min(initial=1) < 1 or face_parts.max(initial=1) > 255:
+        raise ValueError("face parts must lie in [1, 255]")
+    rows, cols = window.shape
+    if rows <= 0 or cols <= 0:
+        empty = (max(rows, 0), max(cols, 0))
+        return np.zeros(empty, dtype=np.float32), np.zeros(empty, dtype=np.int64)
+    s = supersample
+    fixed = _fixed_point(uv, window, s)
+    fine = np.zeros((rows * s, cols * s), dtype=np.uint8)
+    faces, labels = (mesh.faces, face_parts) if drawn is None else (mesh.faces[drawn], face_parts[drawn])
+    order = np.argsort(-depth_mm[faces].mean(axis=1), kind="stable")
+    tris = fixed[faces[order]].astype(np.int32)
+    for tri, part in zip(tris, labels[order].tolist(), strict=True):
+        cv2.fillConvexPoly(fine, tri, part, lineType=cv2.LINE_8, shift=FILL_SHIFT_BITS)
+    parts = _block_mode(fine, s)
+    if s == 1:
+        return (fine > 0).astype(np.float32), parts
+    coarse = cv2.resize((fine > 0).astype(np.uint8) * 255, (cols, rows), interpolation=cv2.INTER_AREA)
+    return coarse.astype(np.float32) / 255.0, parts
+
+
+def _block_mode(fine: NDArray[np.uint8], s: int) -> NDArray[np.int64]:
+    """The commonest value ``(rows, columns)`` of each ``s x s`` block of ``fine`` (ties to the lower value)."""
+    rows, cols = fine.shape[0] // s, fine.shape[1] // s
+    if s == 1:
+        return fine.astype(np.int64)
+    n_values = int(fine.max(initial=0)) + 1
+    blocks = fine.reshape(rows, s, cols, s).transpose(0, 2, 1, 3).reshape(rows * cols, s * s)
+    index = np.arange(rows * cols, dtype=np.int64)[:, None] * n_values + blocks
+    counts = np.bincount(index.reshape(-1), minlength=rows * cols * n_values).reshape(rows * cols, n_values)
+    return np.argmax(counts, axis=1).reshape(rows, cols).astype(np.int64)

@@ -1001,6 +1001,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "service does with PATCHPOSE_REFINE_ROTATION (default: %(default)s)",
     )  # fmt: skip
     p.add_argument(
+        "--refine-parts", action=argparse.BooleanOptionalAction, default=service["refine_parts"].default,
+        help="with --refine, score the mesh's parts of one colour as regions too (service.parts), as the service "
+        "does with PATCHPOSE_REFINE_PARTS (default: %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
         "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
         help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
         "service does (default %(default)s); 1: the paper, the best detection score",
@@ -1031,7 +1036,7 @@ def main(argv: list[str]) -> int:
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
             refine=args.refine,
-            refine_config=RefineConfig(rotation=args.refine_rotation),
+            refine_config=RefineConfig(rotation=args.refine_rotation, parts=args.refine_parts),
             detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,

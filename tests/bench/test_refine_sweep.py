@@ -44,5 +44,7 @@ def test_settings_parse_into_refine_configs() -> None:
     assert bench.parse_setting("default") == RefineConfig()
     cfg = bench.parse_setting("exclusion_px=0, band_px=40")
     assert (cfg.exclusion_px, cfg.band_px, cfg.band_fraction) == (0, 40, RefineConfig().band_fraction)
+    steps = bench.parse_setting("rotation_steps_deg=(2.0, 1.0), parts=True")
+    assert (steps.rotation_steps_deg, steps.parts) == ((2.0, 1.0), True)
     with pytest.raises(TypeError):
         bench.parse_setting("rounds=1")

@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.ply import PlyError, read_ply_mesh
+from service.geometry import bbox_corners
+from service.ply import PlyError, TriangleMesh, read_ply_mesh
+from tests.onnx_fixture import BOX_FACES
 
 VERTICES = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 20.0, 0.0], [0.0, 20.0, 5.5], [3.0, 4.0, 30.0]])
 QUAD_AND_TRIANGLE = [[0, 1, 2, 3], [0, 1, 4]]
@@ -91,3 +93,40 @@ def test_face_indices_outside_the_vertices_and_truncated_bodies_raise(tmp_path: 
     (tmp_path / "c.ply").write_bytes(full[:-6])
     with pytest.raises(PlyError, match="truncated"):
         read_ply_mesh(tmp_path / "c.ply")
+
+
+def test_vertex_colours_are_read_where_red_green_and_blue_are_all_there(tmp_path: Path) -> None:
+    assert read_ply_mesh(write_ascii(tmp_path / "red_only.ply", VERTICES, QUAD_AND_TRIANGLE)).colors is None
+    assert read_ply_mesh(write_binary(tmp_path / "none.ply", VERTICES, QUAD_AND_TRIANGLE, "<")).colors is None
+    rgb = np.array([[i * 50, 255 - i * 50, 7] for i in range(len(VERTICES))])
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(VERTICES)}", "property float x", "property float y"]
+    lines += ["property float z", "property uchar red", "property uchar green", "property uchar blue"]
+    lines += ["element face 1", "property list uchar int vertex_indices", "end_header"]
+    lines += [" ".join(f"{v:g}" for v in (*row, *c)) for row, c in zip(VERTICES, rgb, strict=True)]
+    path = tmp_path / "rgb.ply"
+    path.write_text("\n".join([*lines, "3 0 1 2"]) + "\n")
+    mesh = read_ply_mesh(path)
+    assert mesh.colors is not None
+    assert mesh.colors.dtype == np.uint8
+    np.testing.assert_array_equal(mesh.colors, rgb)
+    path.write_text(path.read_text().replace(" 7\n", " 300\n", 1))
+    with pytest.raises(PlyError, match="colours"):
+        read_ply_mesh(path)
+
+
+def test_closed_outward_needs_a_closed_surface_wound_counter_clockwise_from_outside() -> None:
+    corners = bbox_corners((-1.0, -2.0, -3.0), (1.0, 2.0, 3.0))
+    faces = np.array(BOX_FACES)
+    box = TriangleMesh(vertices=corners, faces=faces)
+    inward = TriangleMesh(vertices=corners, faces=faces[:, ::-1])
+    opened = TriangleMesh(vertices=corners, faces=faces[:-1])
+    # a seam: each triangle its own vertices (as texture seams split them), still closed once welded
+    seamed = TriangleMesh(vertices=corners[faces.reshape(-1)], faces=np.arange(3 * len(faces)).reshape(-1, 3))
+    assert (box.closed_outward, inward.closed_outward, opened.closed_outward, seamed.closed_outward) == (
+        True,
+        False,
+        False,
+        True,
+    )
+    root = Path(__file__).resolve().parents[2] / "models"
+    assert all(read_ply_mesh(p).closed_outward for p in sorted(root.glob("*/obj_*.ply")))

@@ -14,6 +14,9 @@ from service.refine import (
     TooSmallToRefineError,
     camera_axes_rotation,
     colour_separation,
+    part_interiors,
+    part_separation,
+    refine_pose,
     refine_rotation,
     refine_translation,
     relative_band_px,
@@ -21,7 +24,7 @@ from service.refine import (
     signed_distance,
     translation_on_ray,
 )
-from service.silhouette import SilhouetteError, Window, coverage, projected_vertices
+from service.silhouette import SilhouetteError, Window, coverage, coverage_and_parts, projected_vertices
 from tests.onnx_fixture import BOX_FACES
 
 W, H = 640, 480
@@ -157,7 +160,7 @@ def test_scaled_about_keeps_its_centre_and_translation_on_ray_sits_on_the_ray() 
     [{"colour_levels": 24}, {"colour_levels": 512}, {"band_px": 0}, {"coarse_rounds": 0}, {"fine_rounds": -1},
      {"scale_range": 1.0}, {"scale_step": 0.0}, {"blur_sigma_px": -1.0}, {"max_side_px": 8},
      {"band_px": None, "band_fraction": 0.0}, {"rotation_steps_deg": ()}, {"rotation_range_deg": 0.0},
-     {"rotation_supersample": 0}],
+     {"rotation_supersample": 0}, {"part_colour_levels": 12}, {"part_weight": -1.0}],
 )  # fmt: skip
 def test_invalid_configs_are_refused(bad: dict) -> None:
     with pytest.raises(ValueError, match=r"colour_levels|invalid|steps"):
@@ -188,6 +191,79 @@ def test_the_rotation_search_keeps_the_pose_on_a_flat_image_and_within_its_range
 
 def test_camera_axes_rotation_is_the_identity_at_zero_and_turns_about_x_and_y() -> None:
     np.testing.assert_allclose(camera_axes_rotation((0.0, 0.0)), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(camera_axes_rotation((0.0, 0.0, 90.0)) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    with pytest.raises(ValueError, match="angles"):
+        camera_axes_rotation((1.0,))
     R = camera_axes_rotation((90.0, 0.0))
     np.testing.assert_allclose(R @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], atol=1e-12)  # y turns into z about x
     assert rotation_angle_deg(camera_axes_rotation((3.0, 4.0)), np.eye(3)) == pytest.approx(5.0)
+
+
+SIDE_COLOURS = np.array([[200, 60, 50], [230, 200, 40], [40, 70, 200], [235, 235, 230], [130, 40, 160], [40, 40, 40]])
+"""The painted cuboid's six sides: colours far apart (more than ``service.parts.MERGE_DISTANCE``)."""
+
+
+def painted_cuboid() -> TriangleMesh:
+    """The cuboid with a colour per side: each triangle its own vertices, coloured as its side (two triangles)."""
+    box = cuboid()
+    faces = np.arange(3 * len(box.faces)).reshape(-1, 3)
+    colours = np.repeat(SIDE_COLOURS, 6, axis=0).astype(np.uint8)
+    return TriangleMesh(vertices=box.vertices[box.faces.reshape(-1)], faces=faces, colors=colours)
+
+
+def render_painted(mesh: TriangleMesh, R: NDArray, t: NDArray, seed: int = 0) -> NDArray[np.uint8]:
+    """The painted cuboid, each pixel the colour of its side (shaded by the side's normal), on a noisy background."""
+    rng = np.random.default_rng(seed)
+    uv = projected_vertices(mesh, K, R, t)
+    cov = coverage(mesh, uv, Window(0, 0, W, H), supersample=8)[..., None]
+    _, parts = coverage_and_parts(mesh, uv, mesh.vertices @ R[2] + t[2], np.arange(len(mesh.faces)) // 2 + 1,
+                                  Window(0, 0, W, H), 1)  # fmt: skip
+    shade = np.array([0.9, 1.0, 0.8, 0.95, 0.85, 1.0, 1.0])[parts][..., None]
+    colour = np.vstack([[0, 0, 0], SIDE_COLOURS])[parts] * shade + rng.normal(0.0, NOISE, (H, W, 3))
+    bg = np.array([70.0, 140.0, 90.0]) + rng.normal(0.0, NOISE, (H, W, 3))
+    return np.clip(cov * colour + (1.0 - cov) * bg, 0, 255).astype(np.uint8)
+
+
+def test_part_separation_splits_the_inside_and_part_interiors_leave_their_boundaries_out() -> None:
+    codes = np.array([0, 0, 1, 1])
+    regions = np.array([0, 0, 1, 1])
+    w = np.ones(4, np.float32)
+    inside = (regions == 1).astype(np.float32)
+    assert part_separation(codes, 2, regions, w, 2) == colour_separation(codes, 2, inside, 1.0 - inside) == 0.0
+    assert part_separation(codes, 2, np.zeros(4, np.int64), w, 2) == pytest.approx(-4 * np.log(2))
+    parts = np.zeros((5, 8), np.int64)
+    parts[1:4, 1:4], parts[1:4, 4:7] = 1, 2
+    interior = part_interiors(parts)
+    assert interior[2, 2]
+    assert interior[2, 6]
+    assert not interior[2, 3]
+    assert not interior[2, 4]
+    assert not interior[0, 0]
+
+
+def test_a_turn_about_the_viewing_axis_is_recovered_from_the_parts() -> None:
+    """Turned 4 degrees about the camera's z axis (and 2 about x and y), 4.9 in all: the rotation search with the
+    painted sides as regions turns it back to within 2 degrees (about each axis alone the score peaks within half a
+    degree of the truth; turns about y and z together change this view little, and the noise decides along them);
+    without the parts it searches only x and y and leaves the turn."""
+    mesh = painted_cuboid()
+    image = render_painted(mesh, R_TRUE, T_TRUE)
+    wrong = camera_axes_rotation((2.0, -2.0, 4.0)) @ R_TRUE
+    found = refine_rotation(image, mesh, K, wrong, T_TRUE, RefineConfig(parts=True))
+    assert rotation_angle_deg(found, R_TRUE) < 2.0
+    outline_only = refine_rotation(image, mesh, K, wrong, T_TRUE, RefineConfig(parts=False))
+    assert rotation_angle_deg(outline_only, R_TRUE) > 3.5
+
+
+def test_refine_pose_recovers_the_distance_and_the_rotation_together() -> None:
+    """5 % too far and 4.1 degrees off: the distance comes back to within 1 %, the rotation nearer (the search
+    starts on the wrong distance's window; the view's nearly flat direction, above, keeps it from the truth)."""
+    mesh = painted_cuboid()
+    image = render_painted(mesh, R_TRUE, T_TRUE, seed=3)
+    wrong = camera_axes_rotation((3.0, 2.0, -2.0)) @ R_TRUE
+    R, t = refine_pose(image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=True, parts=True))
+    assert rotation_angle_deg(R, R_TRUE) < 0.7 * rotation_angle_deg(wrong, R_TRUE)  # 4.1 degrees at the start
+    assert np.linalg.norm(t) / np.linalg.norm(T_TRUE) == pytest.approx(1.0, abs=0.01)
+    R_t, t_t = refine_pose(image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=False, parts=True))
+    np.testing.assert_array_equal(R_t, wrong)  # the translation alone keeps the rotation
+    assert abs(np.linalg.norm(t_t) / np.linalg.norm(T_TRUE) - 1.0) < 0.03

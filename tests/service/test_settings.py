@@ -50,6 +50,10 @@ def test_refinement_is_on_by_default_and_comes_from_the_environment(monkeypatch:
     assert Settings().refine_rotation is True
     monkeypatch.setenv("PATCHPOSE_REFINE_ROTATION", "false")
     assert Settings().refine_rotation is False
+    monkeypatch.delenv("PATCHPOSE_REFINE_PARTS", raising=False)
+    assert Settings().refine_parts is True
+    monkeypatch.setenv("PATCHPOSE_REFINE_PARTS", "false")
+    assert Settings().refine_parts is False
 
 
 def test_aggregation_comes_from_the_environment_and_must_be_a_registered_rule(monkeypatch: pytest.MonkeyPatch) -> None:

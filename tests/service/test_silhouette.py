@@ -1,4 +1,5 @@
-"""Silhouette coverage: the pixel convention, fractional coverage at edges, and what cannot be drawn."""
+"""Silhouette coverage: the pixel convention, fractional coverage at edges, what cannot be drawn, and the part map
+(the nearest triangle's part per pixel)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,16 @@ import pytest
 
 from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R
 from service.ply import TriangleMesh
-from service.silhouette import SilhouetteError, Window, bounding_window, coverage, projected_vertices
+from service.silhouette import (
+    SilhouetteError,
+    Window,
+    bounding_window,
+    coverage,
+    coverage_and_parts,
+    front_facing,
+    projected_vertices,
+)
+from tests.onnx_fixture import BOX_FACES
 
 SQUARE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
 
@@ -68,3 +78,43 @@ def test_projected_vertices_are_the_projection_and_refuse_points_behind_the_came
     np.testing.assert_allclose(projected_vertices(mesh, K, R, t), project(corners, K, R, t))
     with pytest.raises(SilhouetteError):
         projected_vertices(mesh, K, R, np.array([0.0, 0.0, 30.0]))
+
+
+def two_squares() -> tuple[TriangleMesh, np.ndarray]:
+    """Square A (pixels 5..14) and square B (pixels 10..19) overlapping on pixels 10..14, as one mesh."""
+    _, uv_a = square(4.5, 4.5, 10.0)
+    _, uv_b = square(9.5, 9.5, 10.0)
+    faces = np.concatenate([SQUARE_FACES, SQUARE_FACES + 4])
+    return TriangleMesh(vertices=np.zeros((8, 3)), faces=faces), np.concatenate([uv_a, uv_b])
+
+
+@pytest.mark.parametrize("a_nearer", [True, False])
+def test_the_part_map_shows_the_nearer_triangles_whatever_their_order(a_nearer: bool) -> None:
+    mesh, uv = two_squares()
+    depth = np.repeat([500.0, 600.0] if a_nearer else [600.0, 500.0], 4)
+    labels = np.array([1, 1, 2, 2])
+    cover, parts = coverage_and_parts(mesh, uv, depth, labels, Window(0, 0, 25, 25), 4)
+    np.testing.assert_array_equal(cover, coverage(mesh, uv, Window(0, 0, 25, 25), 4))  # the same silhouette
+    assert parts[12, 12] == (1 if a_nearer else 2)  # the overlap
+    assert (parts[6, 6], parts[17, 17], parts[0, 0], parts[22, 3]) == (1, 2, 0, 0)
+    assert parts.shape == cover.shape == (25, 25)
+
+
+def test_part_labels_outside_one_to_255_are_refused() -> None:
+    mesh, uv = two_squares()
+    with pytest.raises(ValueError, match="parts"):
+        coverage_and_parts(mesh, uv, np.ones(8), np.array([0, 1, 1, 1]), Window(0, 0, 25, 25), 2)
+
+
+def test_the_front_faces_of_a_closed_box_draw_its_whole_silhouette() -> None:
+    K = K_from_intrinsics(572.0, 573.0, 320.0, 240.0)
+    mesh = TriangleMesh(vertices=bbox_corners((-50.0, -30.0, -20.0), (50.0, 30.0, 20.0)), faces=np.array(BOX_FACES))
+    R, t = quat_wxyz_to_R((0.8, 0.3, -0.4, 0.33)), np.array([10.0, -5.0, 600.0])
+    front = front_facing(mesh, R, t)
+    assert mesh.closed_outward
+    assert 0 < front.sum() < len(front)
+    uv = projected_vertices(mesh, K, R, t)
+    whole, culled = (coverage(mesh, uv, Window(0, 0, 640, 480), 4, drawn) for drawn in (None, front))
+    assert np.abs(whole - culled).sum() < 0.01 * whole.sum()  # the same silhouette, up to the fill's edge growth
+    normals_towards_camera = front_facing(mesh, np.eye(3), np.array([0.0, 0.0, 500.0]))
+    assert normals_towards_camera.sum() == 2  # facing the camera head-on: the two triangles of the -z side

@@ -404,9 +404,12 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
     assert load_models(tmp_path / "models", [], EstimatorConfig(weighted_pnp=weighted))[0].weighted is weighted
 
 
-@pytest.mark.parametrize(("flags", "refined"), [([], True), (["--no-refine"], False)])
+@pytest.mark.parametrize(
+    ("flags", "refined", "parts"),
+    [([], True, True), (["--no-refine"], False, True), (["--no-refine-parts"], True, False)],
+)
 def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_not_to(
-    dataset: BopDataset, tmp_path: Path, flags: list[str], refined: bool
+    dataset: BopDataset, tmp_path: Path, flags: list[str], refined: bool, parts: bool
 ) -> None:
     build_fixture_model(tmp_path / "models", mesh_file=MESH_FILE)
     out = tmp_path / "out"
@@ -414,6 +417,8 @@ def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_no
     assert main([*argv, "--num-patches", "16", "--no-progress", *flags]) == 0
     report = json.loads((out / METRICS_FILE).read_text())
     assert report["config"]["estimator"]["refine"] is refined
+    assert report["config"]["estimator"]["refine_config"]["parts"] is parts
+    assert report["config"]["estimator"]["refine_config"]["rotation"] is True
     posed = report["objects"]["fixture"]["summary"]["n_poses"] if refined else None
     assert report["objects"]["fixture"]["refined_poses"] == posed
     assert load_models(tmp_path / "models", [], EstimatorConfig(refine=refined))[0].refined is refined
