@@ -365,8 +365,9 @@ class PoseEstimator:
         if config.refine and mesh is None:
             raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
         self._mesh = mesh if config.refine else None
-        parts = self._mesh is not None and config.refine_config.parts
-        self._face_parts = face_parts(self._mesh) if self._mesh is not None and parts else None
+        self._face_parts: NDArray[np.int64] | None = None
+        if self._mesh is not None and config.refine_config.parts:
+            self._face_parts = face_parts(self._mesh)  # once per model, not per pose
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()

@@ -7,7 +7,9 @@ One by one: a single ``cv2.fillPoly`` of many overlapping triangles leaves holes
 box's silhouette at one pose), so its union is not the silhouette. ``cv2.fillConvexPoly`` fills every fine
 pixel whose centre rounds into the triangle, edges included, which grows a shape by about half a fine pixel on
 each side: the silhouette is ``1 / (2 supersample)`` px too large all round (0.125 px at the default 4), instead
-of half a pixel without supersampling.
+of half a pixel without supersampling. :func:`coverage_and_parts` also draws which of the mesh's parts
+(:mod:`service.parts`) each pixel shows, the triangles in the painter's order; :func:`front_facing` selects the
+triangles a closed mesh shows, half of them, which is all either drawing needs.
 """
 
 from __future__ import annotations
@@ -99,9 +101,15 @@ def coverage(
     faces = mesh.faces if drawn is None else mesh.faces[drawn]
     for tri in fixed[faces].astype(np.int32):  # one call per triangle: a single fillPoly of many overlapping
         cv2.fillConvexPoly(fine, tri, 255, lineType=cv2.LINE_8, shift=FILL_SHIFT_BITS)  # ones leaves holes
+    return _covered_fraction(fine, s)
+
+
+def _covered_fraction(fine: NDArray[np.uint8], s: int) -> NDArray[np.float32]:
+    """The fraction of each ``s x s`` block of ``fine`` that is drawn (non-zero), ``(rows, columns)`` float32."""
+    drawn = (fine > 0).astype(np.uint8)
     if s == 1:
-        return (fine > 0).astype(np.float32)
-    coarse = cv2.resize(fine, (cols, rows), interpolation=cv2.INTER_AREA)
+        return drawn.astype(np.float32)
+    coarse = cv2.resize(drawn * 255, (fine.shape[1] // s, fine.shape[0] // s), interpolation=cv2.INTER_AREA)
     return coarse.astype(np.float32) / 255.0
 
 
@@ -135,11 +143,7 @@ def coverage_and_parts(
     tris = fixed[faces[order]].astype(np.int32)
     for tri, part in zip(tris, labels[order].tolist(), strict=True):
         cv2.fillConvexPoly(fine, tri, part, lineType=cv2.LINE_8, shift=FILL_SHIFT_BITS)
-    parts = _block_mode(fine, s)
-    if s == 1:
-        return (fine > 0).astype(np.float32), parts
-    coarse = cv2.resize((fine > 0).astype(np.uint8) * 255, (cols, rows), interpolation=cv2.INTER_AREA)
-    return coarse.astype(np.float32) / 255.0, parts
+    return _covered_fraction(fine, s), _block_mode(fine, s)
 
 
 def _block_mode(fine: NDArray[np.uint8], s: int) -> NDArray[np.int64]:
