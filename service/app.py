@@ -114,7 +114,9 @@ class ModelRegistry:
                     detect_candidates=s.detect_candidates,
                     aggregation=s.aggregation,
                     refine=s.refine,
-                    refine_config=RefineConfig(rotation=s.refine_rotation, parts=s.refine_parts),
+                    refine_config=RefineConfig(
+                        rotation=s.refine_rotation, rotation_rounds=s.refine_rotation_rounds, parts=s.refine_parts
+                    ),
                 ).for_model(model.meta)
                 try:
                     mesh = model.load_mesh() if config.refine else None

@@ -109,6 +109,8 @@ class RefineConfig:
         rotation_steps_deg: the rotation search's pattern steps, coarse to fine.
         rotation_range_deg: each angle of the rotation search stays within this.
         rotation_supersample: fill factor of the silhouettes the rotation search draws (one per hypothesis).
+        rotation_rounds: with ``rotation``, how many times the rotation and then the translation are refined
+            after the first translation (each round starts on the pose the last one left), ``>= 1``.
         parts: also score the mesh's parts of one colour inside the silhouette (:mod:`service.parts`, meshes with
             vertex colours; module docstring) and search the rotation about all three camera axes.
         part_colour_levels: quantisation levels per RGB channel of the parts' term.
@@ -138,6 +140,7 @@ class RefineConfig:
     rotation_steps_deg: tuple[float, ...] = (2.0, 1.0, 0.5)
     rotation_range_deg: float = 8.0
     rotation_supersample: int = 2
+    rotation_rounds: int = 1
     parts: bool = False
     part_colour_levels: int = 8
     part_weight: float = 1.0
@@ -150,7 +153,7 @@ class RefineConfig:
                 )
         if self.part_weight < 0:
             raise ValueError(f"invalid refine config {self}")
-        positive_counts = (self.coarse_rounds, self.supersample, self.rotation_supersample)
+        positive_counts = (self.coarse_rounds, self.supersample, self.rotation_supersample, self.rotation_rounds)
         if (self.band_px is not None and self.band_px < 1) or min(positive_counts) < 1 or self.fine_rounds < 0:
             raise ValueError(f"invalid refine config {self}")
         if self.max_side_px < 16 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
@@ -523,12 +526,12 @@ def refine_pose(
     face_labels: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The pose ``(R (3, 3), t (3,) mm)`` refined as the estimator does: the translation, and with
-    ``config.rotation`` then the rotation and the translation again (``face_labels``: as
+    ``config.rotation`` then ``rotation_rounds`` times the rotation and the translation again (``face_labels``: as
     :func:`refine_translation`). Raises as :func:`refine_translation`."""
     labels = _labels(mesh, config, face_labels)
     R = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3)
     t = refine_translation(image_rgb, mesh, K, R, t_m2c, config, labels).t_m2c
-    if config.rotation:
+    for _ in range(config.rotation_rounds if config.rotation else 0):
         R = refine_rotation(image_rgb, mesh, K, R, t, config, labels)
         t = refine_translation(image_rgb, mesh, K, R, t, config, labels).t_m2c
     return R, t

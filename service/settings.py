@@ -62,6 +62,12 @@ class Settings(BaseSettings):
         description="with refine: also refine the rotation about the camera's x and y axes on the silhouette "
         "(service.refine.refine_rotation; ~5x the refinement's time), then the translation again",
     )
+    refine_rotation_rounds: int = Field(
+        default=2,
+        ge=1,
+        description="with refine_rotation: rounds of the rotation search, each followed by the translation again "
+        "(each starts where the last stopped; service.refine.refine_pose)",
+    )
     refine_parts: bool = Field(
         default=True,
         description="with refine: score the mesh's parts of one colour (service.parts: faces, spots, labels) as "

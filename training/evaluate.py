@@ -1001,6 +1001,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "service does with PATCHPOSE_REFINE_ROTATION (default: %(default)s)",
     )  # fmt: skip
     p.add_argument(
+        "--refine-rotation-rounds", type=int, default=service["refine_rotation_rounds"].default, metavar="N",
+        help="with --refine-rotation, rounds of the rotation search, each followed by the translation again, as the "
+        "service does with PATCHPOSE_REFINE_ROTATION_ROUNDS (default %(default)s)",
+    )  # fmt: skip
+    p.add_argument(
         "--refine-parts", action=argparse.BooleanOptionalAction, default=service["refine_parts"].default,
         help="with --refine, score the mesh's parts of one colour as regions too (service.parts), as the service "
         "does with PATCHPOSE_REFINE_PARTS (default: %(default)s)",
@@ -1013,6 +1018,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(list(argv))
+    if args.refine_rotation_rounds < 1:
+        p.error(f"--refine-rotation-rounds must be at least 1, got {args.refine_rotation_rounds}")
     if args.detect_candidates < 1:
         p.error(f"--detect-candidates must be at least 1, got {args.detect_candidates}")
     return args
@@ -1036,7 +1043,9 @@ def main(argv: list[str]) -> int:
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
             refine=args.refine,
-            refine_config=RefineConfig(rotation=args.refine_rotation, parts=args.refine_parts),
+            refine_config=RefineConfig(
+                rotation=args.refine_rotation, rotation_rounds=args.refine_rotation_rounds, parts=args.refine_parts
+            ),
             detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,

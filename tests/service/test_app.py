@@ -326,16 +326,18 @@ def test_the_refine_setting_refines_the_poses_of_models_that_ship_a_mesh(
         assert (body.timings_ms.refine_ms > 0.0) is enabled
 
 
-@pytest.mark.parametrize(("rotation", "parts"), [(True, True), (True, False), (False, True)])
+@pytest.mark.parametrize(("rotation", "rounds", "parts"), [(True, 2, True), (True, 1, False), (False, 3, True)])
 def test_the_refine_rotation_and_parts_settings_reach_the_served_estimators(
-    tmp_path: Path, rotation: bool, parts: bool
+    tmp_path: Path, rotation: bool, rounds: int, parts: bool
 ) -> None:
     build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
-    app = create_app(make_settings(tmp_path, refine=True, refine_rotation=rotation, refine_parts=parts))
+    settings = make_settings(tmp_path, refine=True, refine_rotation=rotation, refine_rotation_rounds=rounds,
+                             refine_parts=parts)  # fmt: skip
+    app = create_app(settings)
     with TestClient(app):
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
         cfg = registry(app).require_ready()["meshed"].estimator.config.refine_config
-        assert (cfg.rotation, cfg.parts) == (rotation, parts)
+        assert (cfg.rotation, cfg.rotation_rounds, cfg.parts) == (rotation, rounds, parts)
 
 
 def test_a_model_whose_mesh_cannot_be_read_does_not_load_when_refining(tmp_path: Path) -> None:

@@ -160,7 +160,8 @@ def test_scaled_about_keeps_its_centre_and_translation_on_ray_sits_on_the_ray() 
     [{"colour_levels": 24}, {"colour_levels": 512}, {"band_px": 0}, {"coarse_rounds": 0}, {"fine_rounds": -1},
      {"scale_range": 1.0}, {"scale_step": 0.0}, {"blur_sigma_px": -1.0}, {"max_side_px": 8},
      {"band_px": None, "band_fraction": 0.0}, {"rotation_steps_deg": ()}, {"rotation_range_deg": 0.0},
-     {"rotation_supersample": 0}, {"part_colour_levels": 12}, {"part_weight": -1.0}],
+     {"rotation_supersample": 0}, {"part_colour_levels": 12}, {"part_weight": -1.0},
+     {"rotation_rounds": 0}],
 )  # fmt: skip
 def test_invalid_configs_are_refused(bad: dict) -> None:
     with pytest.raises(ValueError, match=r"colour_levels|invalid|steps"):
@@ -264,6 +265,12 @@ def test_refine_pose_recovers_the_distance_and_the_rotation_together() -> None:
     R, t = refine_pose(image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=True, parts=True))
     assert rotation_angle_deg(R, R_TRUE) < 0.7 * rotation_angle_deg(wrong, R_TRUE)  # 4.1 degrees at the start
     assert np.linalg.norm(t) / np.linalg.norm(T_TRUE) == pytest.approx(1.0, abs=0.01)
+    R2, t2 = refine_pose(
+        image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=True, parts=True, rotation_rounds=2)
+    )
+    assert rotation_angle_deg(R2, R) > 0.0  # the second round starts where the first stopped and moves on
+    assert rotation_angle_deg(R2, R_TRUE) < 0.7 * rotation_angle_deg(wrong, R_TRUE)
+    assert np.linalg.norm(t2) / np.linalg.norm(T_TRUE) == pytest.approx(1.0, abs=0.01)
     R_t, t_t = refine_pose(image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=False, parts=True))
     np.testing.assert_array_equal(R_t, wrong)  # the translation alone keeps the rotation
     assert abs(np.linalg.norm(t_t) / np.linalg.norm(T_TRUE) - 1.0) < 0.03

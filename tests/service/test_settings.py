@@ -50,6 +50,12 @@ def test_refinement_is_on_by_default_and_comes_from_the_environment(monkeypatch:
     assert Settings().refine_rotation is True
     monkeypatch.setenv("PATCHPOSE_REFINE_ROTATION", "false")
     assert Settings().refine_rotation is False
+    monkeypatch.delenv("PATCHPOSE_REFINE_ROTATION_ROUNDS", raising=False)
+    assert Settings().refine_rotation_rounds == 2
+    monkeypatch.setenv("PATCHPOSE_REFINE_ROTATION_ROUNDS", "1")
+    assert Settings().refine_rotation_rounds == 1
+    with pytest.raises(ValidationError):
+        Settings(refine_rotation_rounds=0)
     monkeypatch.delenv("PATCHPOSE_REFINE_PARTS", raising=False)
     assert Settings().refine_parts is True
     monkeypatch.setenv("PATCHPOSE_REFINE_PARTS", "false")

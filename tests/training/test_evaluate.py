@@ -405,11 +405,15 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
 
 
 @pytest.mark.parametrize(
-    ("flags", "refined", "parts"),
-    [([], True, True), (["--no-refine"], False, True), (["--no-refine-parts"], True, False)],
+    ("flags", "refined", "parts", "rounds"),
+    [
+        ([], True, True, 2),
+        (["--no-refine"], False, True, 2),
+        (["--no-refine-parts", "--refine-rotation-rounds", "1"], True, False, 1),
+    ],
 )
 def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_not_to(
-    dataset: BopDataset, tmp_path: Path, flags: list[str], refined: bool, parts: bool
+    dataset: BopDataset, tmp_path: Path, flags: list[str], refined: bool, parts: bool, rounds: int
 ) -> None:
     build_fixture_model(tmp_path / "models", mesh_file=MESH_FILE)
     out = tmp_path / "out"
@@ -419,6 +423,7 @@ def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_no
     assert report["config"]["estimator"]["refine"] is refined
     assert report["config"]["estimator"]["refine_config"]["parts"] is parts
     assert report["config"]["estimator"]["refine_config"]["rotation"] is True
+    assert report["config"]["estimator"]["refine_config"]["rotation_rounds"] == rounds
     posed = report["objects"]["fixture"]["summary"]["n_poses"] if refined else None
     assert report["objects"]["fixture"]["refined_poses"] == posed
     assert load_models(tmp_path / "models", [], EstimatorConfig(refine=refined))[0].refined is refined
