@@ -314,6 +314,28 @@ class EstimatorConfig:
         )
 
 
+def refined_result(
+    pose: PoseResult,
+    image_rgb: NDArray[np.uint8],
+    mesh: TriangleMesh,
+    K: NDArray[np.float64],
+    config: RefineConfig,
+    face_labels: NDArray[np.int64] | None,
+    timings: Timings,
+) -> PoseResult:
+    """``pose`` with its rotation and translation refined on the image (:func:`service.refine.refine_pose`,
+    ``refined`` set), its time added to ``timings.refine_ms``; ``pose`` itself where its silhouette cannot be drawn
+    or is too small (module docstring). Every estimator family refines alike."""
+    tr = time.perf_counter()
+    try:
+        R, t = refine_pose(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, config, face_labels)
+    except (SilhouetteError, TooSmallToRefineError):
+        return pose
+    finally:
+        timings.refine_ms += (time.perf_counter() - tr) * 1e3
+    return dataclasses.replace(pose, R_m2c=R, t_m2c=t, refined=True)
+
+
 class PoseEstimator:
     """Pose estimation for one object's network (``meta`` describes it, ``predict`` runs it; ``mesh``, the
     object's, is needed by ``config.refine``)."""
@@ -467,17 +489,8 @@ class PoseEstimator:
         pose: PoseResult,
         timings: Timings,
     ) -> PoseResult:
-        """``pose`` with its translation refined on the image (:mod:`service.refine`); ``pose`` itself where its
-        silhouette cannot be drawn or is too small (module docstring)."""
-        cfg = self.config.refine_config
-        tr = time.perf_counter()
-        try:
-            R, t = refine_pose(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, cfg, self._face_parts)
-        except (SilhouetteError, TooSmallToRefineError):
-            return pose
-        finally:
-            timings.refine_ms += (time.perf_counter() - tr) * 1e3
-        return dataclasses.replace(pose, R_m2c=R, t_m2c=t, refined=True)
+        """``pose`` refined on the image (:func:`refined_result`)."""
+        return refined_result(pose, image_rgb, mesh, K, self.config.refine_config, self._face_parts, timings)
 
     def _pose_in_region(
         self,

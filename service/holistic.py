@@ -33,8 +33,13 @@ training target's, ``r = ceil(2 sigma_px / heatmap_scale_px)`` cells); holistic-
 output, its score is the fraction of the 8 corners that PnP keeps as inliers. Both are multiplied by the
 pose's rigid consistency with its corners, as for :class:`PoseEstimator` (:func:`service.estimator.pose_from_corners`).
 
+**Refinement** (``HolisticEstimatorConfig.refine``, with the object's mesh): each pose is refined on the image
+exactly as :class:`PoseEstimator`'s (:func:`service.estimator.refined_result`), so that methods compared with the
+refinement get the same care.
+
 **Timings** (ms): ``detect_ms`` the detector call; ``infer_ms`` cutting, normalising and ``predict``;
-``accumulate_ms`` decoding the corners; ``pnp_ms`` PnP. A region whose PnP fails yields no pose.
+``accumulate_ms`` decoding the corners; ``pnp_ms`` PnP; ``refine_ms`` the refinement. A region whose PnP fails
+yields no pose.
 """
 
 from __future__ import annotations
@@ -56,14 +61,18 @@ from service.estimator import (
     Timings,
     check_image,
     pose_from_corners,
+    refined_result,
     request_K,
     square_region,
 )
 from service.grid import Canvas
 from service.heatmaps import Peaks, find_peaks
 from service.metadata import HOLISTIC_FAMILIES, ModelMetadata
+from service.parts import face_parts
 from service.patches import normalise
+from service.ply import TriangleMesh
 from service.pnp import PnPConfig
+from service.refine import RefineConfig
 
 HolisticPredict = Callable[[NDArray[np.float32]], NDArray[np.float32]]
 """Normalised regions ``(N, 3, n, n)`` float32 -> outputs ``(N, *meta.output_shape)`` float32."""
@@ -91,10 +100,14 @@ class HolisticEstimatorConfig:
     Attributes:
         max_instances: regions (and so poses) taken from the detector at most.
         pnp: PnP / RANSAC settings.
+        refine: refine each pose on the image (module docstring; needs the object's mesh).
+        refine_config: the refinement's settings.
     """
 
     max_instances: int = 1
     pnp: PnPConfig = field(default_factory=PnPConfig)
+    refine: bool = False
+    refine_config: RefineConfig = field(default_factory=RefineConfig)
 
 
 def region_centre(region: Region) -> tuple[float, float]:
@@ -210,11 +223,18 @@ class HolisticEstimator:
         predict: HolisticPredict,
         config: HolisticEstimatorConfig = HolisticEstimatorConfig(),
         detector: Detector | None = None,
+        mesh: TriangleMesh | None = None,
     ) -> None:
         if meta.family not in HOLISTIC_FAMILIES:
             raise NotHolisticError(f"model {meta.name!r} is a {meta.family} network, not a holistic one")
         if config.max_instances < 0:
             raise ValueError(f"invalid estimator config {config}")
+        if config.refine and mesh is None:
+            raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
+        self._mesh = mesh if config.refine else None
+        self._face_parts: NDArray[np.int64] | None = None
+        if self._mesh is not None and config.refine_config.parts:
+            self._face_parts = face_parts(self._mesh)  # once per model, not per pose
         self.meta = meta
         self.predict = predict
         self.config = config
@@ -297,6 +317,9 @@ class HolisticEstimator:
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
             region_c = square_region(c, side)
             pose = pose_from_corners(self._corners_3d, xy, Km, self.config.pnp, rng, timings, region_c, score)
+            if pose is not None and self._mesh is not None:
+                cfg = self.config.refine_config
+                pose = refined_result(pose, image_rgb, self._mesh, Km, cfg, self._face_parts, timings)
             if pose is not None:
                 results.append(pose)
         return results, timings

@@ -906,8 +906,16 @@ def eval_model(model: OnnxModel, config: EstimatorConfig, detector: Detector | N
             weighted=own_config.weighted_pnp,
             refined=own_config.refine,
         )
-    holistic = HolisticEstimatorConfig(max_instances=config.max_instances, pnp=config.pnp)
-    return EvalModel(meta=model.meta, estimator=HolisticEstimator(model.meta, model.predict, holistic, detector))
+    refine = config.for_model(model.meta).refine  # only where the model names a mesh, as for the patch networks
+    holistic = HolisticEstimatorConfig(
+        max_instances=config.max_instances, pnp=config.pnp, refine=refine, refine_config=config.refine_config
+    )
+    try:
+        mesh = model.load_mesh() if holistic.refine else None
+    except ModelLoadError as exc:
+        raise EvaluationError(str(exc)) from exc
+    estimator = HolisticEstimator(model.meta, model.predict, holistic, detector, mesh)
+    return EvalModel(meta=model.meta, estimator=estimator, refined=holistic.refine)
 
 
 def patch_detector(models: Sequence[OnnxModel], obj_id: int, config: EstimatorConfig, models_dir: Path) -> Detector:

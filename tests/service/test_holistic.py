@@ -1,4 +1,5 @@
-"""HolisticEstimator (service/holistic.py): region geometry, oracle networks recover the pose, typed errors."""
+"""HolisticEstimator (service/holistic.py): region geometry, oracle networks recover the pose, typed errors, the
+silhouette refinement as the patch networks get it."""
 
 from __future__ import annotations
 
@@ -27,7 +28,10 @@ from service.holistic import (
     region_centre,
 )
 from service.metadata import ModelMetadata
-from tests.onnx_fixture import build_fixture_model, fixture_metadata
+from service.ply import TriangleMesh
+from service.refine import RefineConfig
+from service.silhouette import Window, coverage, projected_vertices
+from tests.onnx_fixture import BOX_FACES, build_fixture_model, fixture_metadata
 
 W, H = 640, 480
 SIDE = 200
@@ -242,3 +246,42 @@ def test_pose_estimator_detector_returns_the_patch_networks_detections(tmp_path:
     want = [d.region for d in pe.detect(img, max_instances=8)]
     assert want  # the fixture network sees the bright square
     assert pose_estimator_detector(pe)(img) == want
+
+
+def box_render(meta: ModelMetadata) -> tuple[NDArray[np.uint8], TriangleMesh]:
+    """The metadata's box as a mesh, drawn reddish on a greenish noisy background at the true pose."""
+    mesh = TriangleMesh(vertices=meta.corners_3d(), faces=np.array(BOX_FACES))
+    rng = np.random.default_rng(0)
+    uv = projected_vertices(mesh, meta.camera.K(), R_GT, T_GT)
+    cover = coverage(mesh, uv, Window(0, 0, W, H), supersample=8)[..., None]
+    bg = np.array([70.0, 140.0, 90.0]) + rng.normal(0.0, 6.0, (H, W, 3))
+    obj = np.array([200.0, 60.0, 50.0]) + rng.normal(0.0, 6.0, (H, W, 3))
+    return np.clip(cover * obj + (1.0 - cover) * bg, 0, 255).astype(np.uint8), mesh
+
+
+@pytest.mark.parametrize("refine", [True, False])
+def test_a_baseline_pose_too_far_is_refined_like_the_patch_networks(refine: bool) -> None:
+    """A BB8 that sees the box 6 % farther than it is: with ``refine`` its pose comes back to the true distance
+    (the same refinement as PoseEstimator's), without it the pose stays where PnP put it."""
+    meta = holistic_meta("holistic-corners")
+    image, mesh = box_render(meta)
+    region = gt_region(meta)
+    far = project(meta.corners_3d(), meta.camera.K(), R_GT, 1.06 * T_GT)
+    centre = region_centre(region)
+
+    def too_far(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        return normalised_from_image(far, centre, meta.region_size_px).reshape(1, 16).astype(np.float32)
+
+    config = HolisticEstimatorConfig(refine=refine, refine_config=RefineConfig(rotation=True))
+    est = HolisticEstimator(meta, too_far, config, mesh=mesh if refine else None)
+    (res,), timings = est.estimate(image, region=region, seed=0)
+    distance = float(np.linalg.norm(res.t_m2c) / np.linalg.norm(T_GT))
+    assert res.refined is refine
+    if refine:
+        assert distance == pytest.approx(1.0, abs=0.02)
+        assert timings.refine_ms > 0.0
+    else:
+        assert distance == pytest.approx(1.06, abs=0.005)
+        assert timings.refine_ms == 0.0
+    with pytest.raises(ValueError, match="mesh"):
+        HolisticEstimator(meta, too_far, HolisticEstimatorConfig(refine=True))

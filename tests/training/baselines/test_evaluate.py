@@ -69,6 +69,12 @@ def test_load_models_builds_holistic_estimators_with_a_patch_detector(fake_bop: 
     (alone,) = load_models(baselines, [], EstimatorConfig())
     assert isinstance(alone.estimator, HolisticEstimator)
     assert alone.estimator.detector is None
+    assert alone.refined is False
+    (refining,) = load_models(baselines, [], EstimatorConfig(refine=True))  # the exported mesh is read: refined
+    assert refining.meta.mesh_file is not None
+    assert refining.refined is True
+    assert isinstance(refining.estimator, HolisticEstimator)
+    assert refining.estimator.config.refine is True
     (m,) = load_models(baselines, ["fake_cpm"], EstimatorConfig(), detector_models_dir=patches)
     assert isinstance(m.estimator, HolisticEstimator)
     assert m.estimator.detector is not None
