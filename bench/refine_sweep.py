@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from service.parts import face_parts
 from service.ply import read_ply_mesh
 from service.refine import RefineConfig, refine_pose
 from training.bop import BopDataset
@@ -89,7 +90,7 @@ def parse_setting(text: str) -> RefineConfig:
 def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Replay:
     """The run's matched poses refined with ``config`` (see the module docstring)."""
     frames = {(f.scene_id, f.im_id): f for f in dataset.frames()}
-    meshes, points, transforms = {}, {}, {}
+    meshes, labels, points, transforms = {}, {}, {}, {}
     visib: list[float] = []
     before: list[bool] = []
     after: list[bool] = []
@@ -108,14 +109,16 @@ def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Repl
         gt = gts[0]
         if obj_id not in meshes:
             meshes[obj_id] = read_ply_mesh(dataset.model_path(obj_id))
+            labels[obj_id] = face_parts(meshes[obj_id]) if config.parts else None  # once per object, as the service
             points[obj_id] = model_points(dataset.model_path(obj_id), MAX_MODEL_POINTS)
             transforms[obj_id] = symmetry_transforms(dataset, obj_id)
         info = dataset.models_info[obj_id]
         symmetric = object_symmetry(info).kind != "none"
         R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
         t = np.array([float(v) for v in row["t"].split()])
-        t0 = time.perf_counter()
-        R_refined, t_refined = refine_pose(dataset.rgb(frame), meshes[obj_id], frame.K, R, t, config)
+        image = dataset.rgb(frame)
+        t0 = time.perf_counter()  # the refinement alone, not reading the frame
+        R_refined, t_refined = refine_pose(image, meshes[obj_id], frame.K, R, t, config, labels[obj_id])
         seconds.append(time.perf_counter() - t0)
         limit = ADD_THRESHOLD * info.diameter_mm
         visib.append(gt.visib_fract)

@@ -314,26 +314,44 @@ class EstimatorConfig:
         )
 
 
-def refined_result(
-    pose: PoseResult,
-    image_rgb: NDArray[np.uint8],
-    mesh: TriangleMesh,
-    K: NDArray[np.float64],
-    config: RefineConfig,
-    face_labels: NDArray[np.int64] | None,
-    timings: Timings,
-) -> PoseResult:
-    """``pose`` with its rotation and translation refined on the image (:func:`service.refine.refine_pose`,
-    ``refined`` set), its time added to ``timings.refine_ms``; ``pose`` itself where its silhouette cannot be drawn
-    or is too small (module docstring). Every estimator family refines alike."""
-    tr = time.perf_counter()
-    try:
-        R, t = refine_pose(image_rgb, mesh, K, pose.R_m2c, pose.t_m2c, config, face_labels)
-    except (SilhouetteError, TooSmallToRefineError):
-        return pose
-    finally:
-        timings.refine_ms += (time.perf_counter() - tr) * 1e3
-    return dataclasses.replace(pose, R_m2c=R, t_m2c=t, refined=True)
+@dataclass(frozen=True)
+class Refiner:
+    """The silhouette refinement of one object's poses (:func:`service.refine.refine_pose`): its ``mesh``, the
+    ``config`` and the mesh's parts (``face_labels``, found once per model by :meth:`of`). Every estimator family
+    refines with it alike."""
+
+    mesh: TriangleMesh
+    config: RefineConfig
+    face_labels: NDArray[np.int64] | None
+
+    @classmethod
+    def of(cls, mesh: TriangleMesh, config: RefineConfig) -> Refiner:
+        return cls(mesh, config, face_parts(mesh) if config.parts else None)
+
+    def __call__(
+        self, pose: PoseResult, image_rgb: NDArray[np.uint8], K: NDArray[np.float64], timings: Timings
+    ) -> PoseResult:
+        """``pose`` with its rotation and translation refined on the image (``refined`` set), its time added to
+        ``timings.refine_ms``; ``pose`` itself where its silhouette cannot be drawn or is too small (module
+        docstring)."""
+        tr = time.perf_counter()
+        try:
+            R, t = refine_pose(image_rgb, self.mesh, K, pose.R_m2c, pose.t_m2c, self.config, self.face_labels)
+        except (SilhouetteError, TooSmallToRefineError):
+            return pose
+        finally:
+            timings.refine_ms += (time.perf_counter() - tr) * 1e3
+        return dataclasses.replace(pose, R_m2c=R, t_m2c=t, refined=True)
+
+
+def refiner_for(name: str, refine: bool, config: RefineConfig, mesh: TriangleMesh | None) -> Refiner | None:
+    """The :class:`Refiner` of model ``name`` where ``refine`` is asked for (``ValueError`` without its ``mesh``),
+    else ``None``."""
+    if not refine:
+        return None
+    if mesh is None:
+        raise ValueError(f"refining model {name!r}'s poses needs the object's mesh")
+    return Refiner.of(mesh, config)
 
 
 class PoseEstimator:
@@ -384,12 +402,7 @@ class PoseEstimator:
                     f"aggregation, not {config.aggregation!r}: calibrate it for that rule "
                     f"(patchpose calibrate --aggregation {config.aggregation})"
                 )
-        if config.refine and mesh is None:
-            raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
-        self._mesh = mesh if config.refine else None
-        self._face_parts: NDArray[np.int64] | None = None
-        if self._mesh is not None and config.refine_config.parts:
-            self._face_parts = face_parts(self._mesh)  # once per model, not per pose
+        self._refiner = refiner_for(meta.name, config.refine, config.refine_config, mesh)
         self._score = PeakScore.of(meta)
         self._K = meta.camera.K()
         self._corners_3d = meta.corners_3d()
@@ -477,20 +490,9 @@ class PoseEstimator:
             first = sorted(first, key=lambda p: -p.score)[:wanted]
         if self._rescale is not None:
             first = [self._rescaled(self._rescale, image_rgb, Km, p, n, rng, timings) for p in first]
-        if self._mesh is None:
+        if self._refiner is None:
             return first, timings
-        return [self._refined(self._mesh, image_rgb, Km, p, timings) for p in first], timings
-
-    def _refined(
-        self,
-        mesh: TriangleMesh,
-        image_rgb: NDArray[np.uint8],
-        K: NDArray[np.float64],
-        pose: PoseResult,
-        timings: Timings,
-    ) -> PoseResult:
-        """``pose`` refined on the image (:func:`refined_result`)."""
-        return refined_result(pose, image_rgb, mesh, K, self.config.refine_config, self._face_parts, timings)
+        return [self._refiner(p, image_rgb, Km, timings) for p in first], timings
 
     def _pose_in_region(
         self,

@@ -34,7 +34,7 @@ output, its score is the fraction of the 8 corners that PnP keeps as inliers. Bo
 pose's rigid consistency with its corners, as for :class:`PoseEstimator` (:func:`service.estimator.pose_from_corners`).
 
 **Refinement** (``HolisticEstimatorConfig.refine``, with the object's mesh): each pose is refined on the image
-exactly as :class:`PoseEstimator`'s (:func:`service.estimator.refined_result`), so that methods compared with the
+exactly as :class:`PoseEstimator`'s (:class:`service.estimator.Refiner`), so that methods compared with the
 refinement get the same care.
 
 **Timings** (ms): ``detect_ms`` the detector call; ``infer_ms`` cutting, normalising and ``predict``;
@@ -61,14 +61,13 @@ from service.estimator import (
     Timings,
     check_image,
     pose_from_corners,
-    refined_result,
+    refiner_for,
     request_K,
     square_region,
 )
 from service.grid import Canvas
 from service.heatmaps import Peaks, find_peaks
 from service.metadata import HOLISTIC_FAMILIES, ModelMetadata
-from service.parts import face_parts
 from service.patches import normalise
 from service.ply import TriangleMesh
 from service.pnp import PnPConfig
@@ -229,12 +228,7 @@ class HolisticEstimator:
             raise NotHolisticError(f"model {meta.name!r} is a {meta.family} network, not a holistic one")
         if config.max_instances < 0:
             raise ValueError(f"invalid estimator config {config}")
-        if config.refine and mesh is None:
-            raise ValueError(f"refining model {meta.name!r}'s poses needs the object's mesh")
-        self._mesh = mesh if config.refine else None
-        self._face_parts: NDArray[np.int64] | None = None
-        if self._mesh is not None and config.refine_config.parts:
-            self._face_parts = face_parts(self._mesh)  # once per model, not per pose
+        self._refiner = refiner_for(meta.name, config.refine, config.refine_config, mesh)
         self.meta = meta
         self.predict = predict
         self.config = config
@@ -317,9 +311,8 @@ class HolisticEstimator:
             timings.accumulate_ms += (time.perf_counter() - ta) * 1e3
             region_c = square_region(c, side)
             pose = pose_from_corners(self._corners_3d, xy, Km, self.config.pnp, rng, timings, region_c, score)
-            if pose is not None and self._mesh is not None:
-                cfg = self.config.refine_config
-                pose = refined_result(pose, image_rgb, self._mesh, Km, cfg, self._face_parts, timings)
+            if pose is not None and self._refiner is not None:
+                pose = self._refiner(pose, image_rgb, Km, timings)
             if pose is not None:
                 results.append(pose)
         return results, timings

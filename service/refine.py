@@ -58,6 +58,7 @@ Occluders inside the silhouette count as not the object's colours; the search ra
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -529,6 +530,8 @@ def refine_pose(
     ``config.rotation`` then ``rotation_rounds`` times the rotation and the translation again (``face_labels``: as
     :func:`refine_translation`). Raises as :func:`refine_translation`."""
     labels = _labels(mesh, config, face_labels)
+    if labels is None:  # found once: a mesh without parts is refined on its outline in every step
+        config = dataclasses.replace(config, parts=False)
     R = np.asarray(R_m2c, dtype=np.float64).reshape(3, 3)
     t = refine_translation(image_rgb, mesh, K, R, t_m2c, config, labels).t_m2c
     for _ in range(config.rotation_rounds if config.rotation else 0):

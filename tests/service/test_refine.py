@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+import service.refine as refine_module
 from service.geometry import K_from_intrinsics, bbox_corners, project, quat_wxyz_to_R, rotation_angle_deg
 from service.ply import TriangleMesh
 from service.refine import (
@@ -274,3 +275,26 @@ def test_refine_pose_recovers_the_distance_and_the_rotation_together() -> None:
     R_t, t_t = refine_pose(image, mesh, K, wrong, 1.05 * T_TRUE, RefineConfig(rotation=False, parts=True))
     np.testing.assert_array_equal(R_t, wrong)  # the translation alone keeps the rotation
     assert abs(np.linalg.norm(t_t) / np.linalg.norm(T_TRUE) - 1.0) < 0.03
+
+
+def test_a_mesh_of_one_colour_is_refined_on_its_outline_its_parts_looked_for_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    box = cuboid()
+    one_colour = TriangleMesh(vertices=box.vertices, faces=box.faces, colors=np.full((8, 3), 200, np.uint8))
+    image = render(box, R_TRUE, T_TRUE)
+    calls: list[TriangleMesh] = []
+    real = refine_module.face_parts
+
+    def counted(mesh: TriangleMesh) -> NDArray[np.int64] | None:
+        calls.append(mesh)
+        return real(mesh)
+
+    monkeypatch.setattr(refine_module, "face_parts", counted)
+    wrong = camera_axes_rotation((2.0, -1.0)) @ R_TRUE
+    R, t = refine_pose(image, one_colour, K, wrong, 1.04 * T_TRUE, RefineConfig(rotation=True, parts=True))
+    assert len(calls) == 1  # once per refine_pose, not once per step
+    assert calls[0] is one_colour
+    R_outline, t_outline = refine_pose(image, box, K, wrong, 1.04 * T_TRUE, RefineConfig(rotation=True))
+    np.testing.assert_array_equal(R, R_outline)
+    np.testing.assert_array_equal(t, t_outline)
