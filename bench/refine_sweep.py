@@ -6,41 +6,51 @@ translation, with ``rotation`` then the rotation and the translation again), onc
 ``RefineConfig`` overrides (``name=value,name=value``; ``default`` for none). Prints per run and setting the
 AD{D|I} < 10 % rate (ADI for symmetric objects) before and after, per visible fraction (unoccluded >= 0.99,
 0.6-0.99, < 0.6), the 2D < 5 px rate before and after (all poses), the median relative error of ``|t|`` after
-(absolute and signed) and the median milliseconds per refinement. The
-service's defaults were chosen with it on the selection renders (``docs/benchmark.md``)::
+(absolute and signed), the median rotation error before and after (degrees, to the nearest symmetric equivalent of
+the truth), the fraction of rotations within ``ROTATION_WITHIN_DEG`` before and after, the median milliseconds
+per refinement and how many poses it left as they were (as the estimator leaves those whose silhouette is off the
+image or too small). The service's defaults were chosen with it on the selection
+renders (``docs/benchmark.md``)::
 
     python bench/refine_sweep.py --dataset data/box --split valsel --runs runs/mean_valsel_box \\
         --set exclusion_px=0 --set default --set exclusion_px=1.5
+
+``--truth-start DEG FRACTION`` asks how far from the truth the refinement may start and still reach it, and
+whether it stays at the truth when it starts there: every pose of the run is replaced by its ground truth turned
+``DEG`` degrees about a random axis and moved ``FRACTION`` of its distance along its viewing direction, nearer or
+farther at random (seeded per frame; ``0 0``: the truth itself). The run then only chooses the frames.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
-import dataclasses
-import re
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from service.geometry import rotation_angle_deg
 from service.parts import face_parts
 from service.ply import read_ply_mesh
-from service.refine import RefineConfig, refine_pose
+from service.refine import RefineConfig, TooSmallToRefineError, config_with, refine_pose
+from service.silhouette import SilhouetteError
 from training.bop import BopDataset
 from training.evaluate import RESULTS_FILE, model_points, symmetry_transforms
-from training.metrics import adi_or_add, proj_2d_error_sym
+from training.metrics import adi_or_add, closest_symmetric_pose, proj_2d_error_sym
 from training.symmetry import object_symmetry
 
 ADD_THRESHOLD = 0.1
 """AD{D|I} threshold, fraction of the object's diameter."""
 PROJ_THRESHOLD_PX = 5.0
 """2D reprojection error threshold, px."""
+ROTATION_WITHIN_DEG = 8.0
+"""The rotation search's reach (``RefineConfig.rotation_range_deg``): the fraction of poses within it is reported."""
 MAX_MODEL_POINTS = 2000
 VISIBILITY_BINS: tuple[tuple[str, float, float], ...] = (
     ("unoccluded", 0.99, 1.01),
@@ -52,7 +62,9 @@ VISIBILITY_BINS: tuple[tuple[str, float, float], ...] = (
 @dataclass(frozen=True)
 class Replay:
     """Per matched pose (N,): the visible fraction, AD{D|I} and the 2D error below their thresholds before and after
-    the refinement, the relative error of ``|t|`` after, and the refinement's seconds."""
+    the refinement, the relative error of ``|t|`` after, the rotation errors (degrees) before and after, the
+    refinement's seconds, and how many poses it left as they were (silhouette outside the image or too small, as
+    the estimator leaves them)."""
 
     visib: NDArray[np.float64]
     ok_before: NDArray[np.bool_]
@@ -60,7 +72,10 @@ class Replay:
     proj_before: NDArray[np.bool_]
     proj_after: NDArray[np.bool_]
     relative_after: NDArray[np.float64]
+    rotation_before_deg: NDArray[np.float64]
+    rotation_after_deg: NDArray[np.float64]
     seconds: NDArray[np.float64]
+    unrefined: int
 
     def row(self) -> dict[str, str]:
         out = {"n": str(len(self.visib))}
@@ -71,24 +86,50 @@ class Replay:
         out["2D < 5 px"] = f"{self.proj_before.mean():.3f} → {self.proj_after.mean():.3f}"
         out["median abs error of abs(t)"] = f"{100 * np.median(np.abs(self.relative_after)):.2f} %"
         out["signed"] = f"{100 * np.median(self.relative_after):+.2f} %"
+        out["median rotation error"] = (
+            f"{np.median(self.rotation_before_deg):.1f} → {np.median(self.rotation_after_deg):.1f}°"
+        )
+        within = f"rotation < {ROTATION_WITHIN_DEG:g}°"
+        out[within] = f"{np.mean(self.rotation_before_deg < ROTATION_WITHIN_DEG):.2f} → " + (
+            f"{np.mean(self.rotation_after_deg < ROTATION_WITHIN_DEG):.2f}"
+        )
         out["ms"] = f"{1e3 * np.median(self.seconds):.0f}"
+        out["unrefined"] = str(self.unrefined)
         return out
 
 
 def parse_setting(text: str) -> RefineConfig:
-    """``name=value,...`` (values as Python literals, tuples included) -> the default ``RefineConfig`` with those
-    fields replaced."""
-    if text == "default":
-        return RefineConfig()
-    fields = {}
-    for item in re.split(r",\s*(?=\w+\s*=)", text):  # commas inside a value (a tuple) stay
-        name, _, value = item.partition("=")
-        fields[name.strip()] = ast.literal_eval(value.strip())
-    return dataclasses.replace(RefineConfig(), **fields)
+    """``name=value,...`` (:func:`service.refine.config_with`) -> the default ``RefineConfig`` with those fields
+    replaced."""
+    return config_with(RefineConfig(), text)
 
 
-def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Replay:
-    """The run's matched poses refined with ``config`` (see the module docstring)."""
+@dataclass(frozen=True)
+class TruthStart:
+    """Starts at the ground truth turned ``rotation_deg`` about a random axis, its distance ``1 +- fraction`` times
+    the truth's (module docstring)."""
+
+    rotation_deg: float
+    distance_fraction: float
+
+    def label(self) -> str:
+        return f"from the truth {self.rotation_deg:g}°, {100 * self.distance_fraction:g} %"
+
+    def pose(
+        self, R_gt: NDArray[np.float64], t_gt: NDArray[np.float64], rng: np.random.Generator
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The start ``(R (3, 3), t (3,) mm)`` from the truth ``(R_gt, t_gt)``; the axis and sign drawn from ``rng``."""
+        axis = rng.normal(size=3)
+        turn, _ = cv2.Rodrigues(np.radians(self.rotation_deg) * axis / np.linalg.norm(axis))
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        return np.asarray(turn) @ R_gt, (1.0 + sign * self.distance_fraction) * t_gt
+
+
+def replay(
+    results_csv: Path, dataset: BopDataset, config: RefineConfig, truth_start: TruthStart | None = None
+) -> Replay:
+    """The run's matched poses (or, with ``truth_start``, starts near their truth) refined with ``config`` (see the
+    module docstring)."""
     frames = {(f.scene_id, f.im_id): f for f in dataset.frames()}
     meshes, labels, points, transforms = {}, {}, {}, {}
     visib: list[float] = []
@@ -97,7 +138,10 @@ def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Repl
     proj_before: list[bool] = []
     proj_after: list[bool] = []
     relative: list[float] = []
+    rotation_before: list[float] = []
+    rotation_after: list[float] = []
     seconds: list[float] = []
+    unrefined = 0
     with Path(results_csv).open() as fh:
         rows = list(csv.DictReader(fh))
     for row in rows:
@@ -116,17 +160,28 @@ def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Repl
         symmetric = object_symmetry(info).kind != "none"
         R = np.array([float(v) for v in row["R"].split()]).reshape(3, 3)
         t = np.array([float(v) for v in row["t"].split()])
+        if truth_start is not None:
+            R, t = truth_start.pose(gt.R_m2c, gt.t_m2c, np.random.default_rng((frame.scene_id, frame.im_id)))
         image = dataset.rgb(frame)
         t0 = time.perf_counter()  # the refinement alone, not reading the frame
-        R_refined, t_refined = refine_pose(image, meshes[obj_id], frame.K, R, t, config, labels[obj_id])
+        try:
+            R_refined, t_refined = refine_pose(image, meshes[obj_id], frame.K, R, t, config, labels[obj_id])
+        except (SilhouetteError, TooSmallToRefineError):  # the pose stands, as in the estimator
+            R_refined, t_refined = R, t
+            unrefined += 1
         seconds.append(time.perf_counter() - t0)
         limit = ADD_THRESHOLD * info.diameter_mm
         visib.append(gt.visib_fract)
         gt_pose = (gt.R_m2c, gt.t_m2c, points[obj_id])
         before.append(adi_or_add(symmetric, R, t, *gt_pose) < limit)
         after.append(adi_or_add(symmetric, R_refined, t_refined, *gt_pose) < limit)
-        for out, (R_e, t_e) in ((proj_before, (R, t)), (proj_after, (R_refined, t_refined))):
+        for out, rotation, (R_e, t_e) in (
+            (proj_before, rotation_before, (R, t)),
+            (proj_after, rotation_after, (R_refined, t_refined)),
+        ):
             out.append(proj_2d_error_sym(R_e, t_e, *gt_pose, frame.K, transforms[obj_id]) < PROJ_THRESHOLD_PX)
+            R_sym, _ = closest_symmetric_pose(R_e, t_e, *gt_pose, frame.K, transforms[obj_id])
+            rotation.append(rotation_angle_deg(R_e, R_sym))
         relative.append(float(np.linalg.norm(t_refined) / np.linalg.norm(gt.t_m2c) - 1.0))
     if not visib:
         raise ValueError(f"{results_csv}: no pose matches the ground truth of {dataset.root}")
@@ -137,7 +192,10 @@ def replay(results_csv: Path, dataset: BopDataset, config: RefineConfig) -> Repl
         proj_before=np.asarray(proj_before, dtype=bool),
         proj_after=np.asarray(proj_after, dtype=bool),
         relative_after=np.asarray(relative),
+        rotation_before_deg=np.asarray(rotation_before),
+        rotation_after_deg=np.asarray(rotation_after),
         seconds=np.asarray(seconds),
+        unrefined=unrefined,
     )
 
 
@@ -147,13 +205,19 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--split", default="test")
     p.add_argument("--runs", type=Path, nargs="+", required=True, help="patchpose eval output directories")
     p.add_argument("--set", dest="settings", action="append", default=None, help="RefineConfig overrides")
+    p.add_argument(
+        "--truth-start", nargs=2, type=float, metavar=("DEG", "FRACTION"), help="start near the truth (docstring)"
+    )
     args = p.parse_args(list(argv))
+    truth_start = None if args.truth_start is None else TruthStart(*args.truth_start)
     dataset = BopDataset(args.dataset, args.split)
     settings = args.settings or ["default"]
     header = None
     for run in args.runs:
         for text in settings:
-            row = {"run": run.name, "setting": text, **replay(run / RESULTS_FILE, dataset, parse_setting(text)).row()}
+            replayed = replay(run / RESULTS_FILE, dataset, parse_setting(text), truth_start)
+            start = "" if truth_start is None else f" {truth_start.label()}"
+            row = {"run": run.name + start, "setting": text, **replayed.row()}
             if header is None:
                 header = list(row)
                 print("| " + " | ".join(header) + " |")

@@ -50,6 +50,15 @@ test renders the median rotation error of the box and the duck fell from 4.5-5.2
 rose on every model unoccluded (docs/benchmark.md). Meshes without vertex colours, or of one colour, are refined on
 the outline alone.
 
+The translation search does not draw its hypotheses: it warps the pose's signed distance by each ``(k, d)``
+(bilinear). The distances of :func:`signed_distance` are the pixel grid's (whole pixels away from the boundary, the
+coverage only in the pixels it crosses), and interpolating them blurs the boundary, so every hypothesis but the pose
+itself scores a little lower than its silhouette drawn there would: the search is held towards where it starts.
+``RefineConfig.warp_subpixel`` > 1 warps :func:`subpixel_signed_distance` instead (resolved on a grid that many times
+finer, smooth across the boundary), which scores about as the drawn silhouettes do. It is off by default: selected
+with a wider exclusion band it raised AD{D|I} unoccluded on the held-out test renders but lowered the occluded 2D
+rates a little (docs/benchmark.md, "Distances warped finer than a pixel").
+
 Large silhouettes are searched on a reduced image (the window's longer side at most ``max_side_px``) so
 that the cost stays bounded; the coverage is fractional, so the scale still resolves below a pixel.
 Occluders inside the silhouette count as not the object's colours; the search range (``scale_range``,
@@ -58,8 +67,11 @@ Occluders inside the silhouette count as not the object's colours; the search ra
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
 import math
+import re
 from dataclasses import dataclass
 
 import cv2
@@ -116,6 +128,8 @@ class RefineConfig:
             vertex colours; module docstring) and search the rotation about all three camera axes.
         part_colour_levels: quantisation levels per RGB channel of the parts' term.
         part_weight: the parts' term's weight (per pixel, times the pose's silhouette area).
+        warp_subpixel: the translation search warps the pose's signed distance resolved this many times finer than
+            a pixel (:func:`subpixel_signed_distance`; 1: the pixel's, module docstring), ``>= 1``.
     """
 
     band_px: int | None = None
@@ -145,6 +159,7 @@ class RefineConfig:
     parts: bool = False
     part_colour_levels: int = 8
     part_weight: float = 1.0
+    warp_subpixel: int = 1
 
     def __post_init__(self) -> None:
         for levels in (self.colour_levels, self.part_colour_levels):
@@ -154,7 +169,13 @@ class RefineConfig:
                 )
         if self.part_weight < 0:
             raise ValueError(f"invalid refine config {self}")
-        positive_counts = (self.coarse_rounds, self.supersample, self.rotation_supersample, self.rotation_rounds)
+        positive_counts = (
+            self.coarse_rounds,
+            self.supersample,
+            self.rotation_supersample,
+            self.rotation_rounds,
+            self.warp_subpixel,
+        )
         if (self.band_px is not None and self.band_px < 1) or min(positive_counts) < 1 or self.fine_rounds < 0:
             raise ValueError(f"invalid refine config {self}")
         if self.max_side_px < 16 or self.blur_sigma_px < 0 or self.band_fraction <= 0:
@@ -165,6 +186,25 @@ class RefineConfig:
         for step in (*steps, *self.rotation_steps_deg):
             if step <= 0:
                 raise ValueError(f"grid steps must be > 0, got {self}")
+
+
+def config_with(config: RefineConfig, overrides: str) -> RefineConfig:
+    """``config`` with the fields ``overrides`` names replaced: ``name=value,...``, each value a Python literal (tuples
+    included); ``""`` or ``"default"``: ``config`` itself. ``ValueError`` for an unknown field or a value that is no
+    literal (and the config's own checks)."""
+    if overrides.strip() in ("", "default"):
+        return config
+    fields = {}
+    for item in re.split(r",\s*(?=\w+\s*=)", overrides.strip()):  # commas inside a value (a tuple) stay
+        name, _, value = item.partition("=")
+        try:
+            fields[name.strip()] = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError) as exc:
+            raise ValueError(f"refine setting {item!r}: the value is no Python literal") from exc
+    unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(RefineConfig)})
+    if unknown:
+        raise ValueError(f"unknown refine settings {unknown}")
+    return dataclasses.replace(config, **fields)
 
 
 @dataclass(frozen=True)
@@ -208,6 +248,23 @@ def _separation(h: NDArray[np.float64]) -> float:
     n = h.sum(axis=1, keepdims=True)
     used = h > 1e-9
     return float(np.sum(h[used] * np.log((h / np.maximum(n, 1e-300))[used])))
+
+
+def subpixel_signed_distance(cover: NDArray[np.float32], factor: int) -> NDArray[np.float32]:
+    """:func:`signed_distance` resolved below a pixel: ``cover`` (H, W) resized ``factor`` times larger (bilinear, so
+    the boundary passes where the coverage crosses one half), its distances (in pixels of ``cover``) averaged back
+    over each pixel's ``factor x factor`` block. Unlike :func:`signed_distance` it is smooth across the boundary, so
+    that interpolating it (a warp by a fraction of a pixel) gives about the distances of the warped silhouette;
+    ``factor`` 1 is :func:`signed_distance` itself."""
+    if factor == 1:
+        return signed_distance(cover)
+    H, W = cover.shape
+    fine = cv2.resize(cover, (W * factor, H * factor), interpolation=cv2.INTER_LINEAR)
+    inside = (fine > 0.5).astype(np.uint8)
+    d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    sd = np.where(inside > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32) / factor
+    return np.asarray(cv2.resize(sd, (W, H), interpolation=cv2.INTER_AREA), dtype=np.float32)
 
 
 def signed_distance(cover: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -273,8 +330,10 @@ class _Search:
         parts: NDArray[np.int64] | None = None,
         part_codes: NDArray[np.int64] | None = None,
         part_weight: float = 1.0,
+        subpixel: int = 1,
     ) -> None:
-        self.sd = signed_distance(cover)
+        self._cover = cover
+        self._subpixel = subpixel
         self.codes, self.n_bins = _compact(codes[domain])
         self.domain = domain
         self.exclusion_px = exclusion_px
@@ -282,6 +341,11 @@ class _Search:
         self.part_codes = None if part_codes is None else _compact(part_codes[domain])
         self.part_weight = part_weight
         self.object_px = float(cover[domain].sum())
+
+    @functools.cached_property
+    def sd(self) -> NDArray[np.float32]:
+        """The pose's signed distance that :meth:`score` warps, smooth below a pixel (found when first warped)."""
+        return subpixel_signed_distance(self._cover, self._subpixel)
 
     def _score_sd(self, sd: NDArray[np.float32], parts: NDArray[np.int64] | None) -> float:
         m = self.exclusion_px
@@ -381,7 +445,9 @@ def _window(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
     domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)
     part_codes = None if parts is None else colour_codes(crop, config.part_colour_levels, config.blur_sigma_px * f)
-    search = _Search(cover, codes, domain, config.exclusion_px * f, parts, part_codes, config.part_weight)
+    search = _Search(
+        cover, codes, domain, config.exclusion_px * f, parts, part_codes, config.part_weight, config.warp_subpixel
+    )
     return _Window(outer, f, reduced, search, face_labels)
 
 

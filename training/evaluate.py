@@ -62,7 +62,7 @@ from service.heatmaps import AGGREGATION_RULES
 from service.holistic import Detector, HolisticEstimator, HolisticEstimatorConfig, pose_estimator_detector
 from service.metadata import ModelMetadata
 from service.model import ModelLoadError, OnnxModel, find_model_files
-from service.refine import RefineConfig
+from service.refine import RefineConfig, config_with
 from service.sampling import NoLatticePointError, mask_centres
 from service.settings import Settings
 from training import metrics
@@ -1019,6 +1019,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         "does with PATCHPOSE_REFINE_PARTS (default: %(default)s)",
     )  # fmt: skip
     p.add_argument(
+        "--refine-set", default="", metavar="NAME=VALUE,...",
+        help="with --refine, other fields of service.refine.RefineConfig replaced (Python literals), e.g. "
+        "warp_subpixel=1,exclusion_px=0.75 for the refinement before they changed (docs/benchmark.md)",
+    )  # fmt: skip
+    p.add_argument(
         "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
         help="with detection, the best N detections each get a pose and the highest pose score is kept, as the "
         "service does (default %(default)s); 1: the paper, the best detection score",
@@ -1030,6 +1035,14 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         p.error(f"--refine-rotation-rounds must be at least 1, got {args.refine_rotation_rounds}")
     if args.detect_candidates < 1:
         p.error(f"--detect-candidates must be at least 1, got {args.detect_candidates}")
+    try:
+        args.refine_config = config_with(
+            RefineConfig(rotation=args.refine_rotation, rotation_rounds=args.refine_rotation_rounds,
+                         parts=args.refine_parts),
+            args.refine_set,
+        )  # fmt: skip
+    except (ValueError, TypeError) as exc:
+        p.error(f"--refine-set: {exc}")
     return args
 
 
@@ -1051,9 +1064,7 @@ def main(argv: list[str]) -> int:
             rescale=args.rescale,
             weighted_pnp=args.weighted_pnp,
             refine=args.refine,
-            refine_config=RefineConfig(
-                rotation=args.refine_rotation, rotation_rounds=args.refine_rotation_rounds, parts=args.refine_parts
-            ),
+            refine_config=args.refine_config,
             detect_candidates=args.detect_candidates,
         ),
         progress=not args.no_progress,

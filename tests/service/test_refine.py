@@ -15,6 +15,7 @@ from service.refine import (
     TooSmallToRefineError,
     camera_axes_rotation,
     colour_separation,
+    config_with,
     part_interiors,
     part_separation,
     refine_pose,
@@ -23,6 +24,7 @@ from service.refine import (
     relative_band_px,
     scaled_about,
     signed_distance,
+    subpixel_signed_distance,
     translation_on_ray,
 )
 from service.silhouette import SilhouetteError, Window, coverage, coverage_and_parts, projected_vertices
@@ -128,6 +130,56 @@ def test_signed_distance_is_positive_inside_and_fractional_at_the_boundary() -> 
     assert sd[10, 2] == pytest.approx(-2.5)
     assert (sd[cover == 1.0] > 0).all()
     assert (sd[cover == 0.0] < 0).all()
+
+
+def disc_cover(centre: tuple[float, float], radius: float, shape: tuple[int, int] = (40, 40)) -> NDArray[np.float32]:
+    """The fraction of each pixel (centres at integers) inside a disc, from 16 x 16 samples per pixel."""
+    s = (np.arange(16) + 0.5) / 16 - 0.5
+    y, x = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    inside = [((x + dx - centre[0]) ** 2 + (y + dy - centre[1]) ** 2 < radius**2) for dx in s for dy in s]
+    return np.mean(inside, axis=0).astype(np.float32)
+
+
+def test_the_subpixel_signed_distance_is_the_discs_distance_and_factor_one_the_pixels() -> None:
+    centre, radius = (19.3, 20.6), 11.0
+    cover = disc_cover(centre, radius)
+    np.testing.assert_allclose(subpixel_signed_distance(cover, 1), signed_distance(cover), atol=1e-5)
+    y, x = np.mgrid[0:40, 0:40]
+    truth = radius - np.hypot(x - centre[0], y - centre[1])
+    near = np.abs(truth) < 3.0
+    fine = (subpixel_signed_distance(cover, 2) - truth)[near]
+    pixel = (signed_distance(cover) - truth)[near]
+    assert np.abs(fine).max() < 0.75 * np.abs(pixel).max()  # 0.32 against 0.50 px
+    assert np.abs(fine).mean() < np.abs(pixel).mean()
+    assert abs(fine.mean()) < 0.01  # no bias in or out
+
+
+def warp_errors(image: NDArray[np.uint8], mesh: TriangleMesh, factor: int, moves: list[tuple[float, float]]) -> NDArray:
+    """Per move ``(k, dx)`` of the translation search from the true pose, the score's change when the pose's signed
+    distance (at ``warp_subpixel`` ``factor``) is warped there, less its change to the silhouette drawn there."""
+    cfg = RefineConfig(warp_subpixel=factor)
+    win = refine_module._window(image, mesh, K, R_TRUE, T_TRUE, cfg, None)
+    c = win.local(centre_px(T_TRUE)[None])[0]
+    changes = []
+    for k, dx in [(1.0, 0.0), *moves]:
+        warped = win.search.score(scaled_about(k, c, np.array([dx, 0.0])), k)
+        t = translation_on_ray(K, centre_px(T_TRUE) + np.array([dx, 0.0]) / win.f, np.linalg.norm(T_TRUE) / k)
+        changes.append((warped, win.search.score_cover(win.draw(mesh, K, R_TRUE, t, cfg.supersample)[0])))
+    (w0, d0), *rest = changes
+    return np.array([(w - w0) - (d - d0) for w, d in rest])
+
+
+def test_warped_hypotheses_score_as_the_silhouettes_drawn_there() -> None:
+    """The translation search warps the pose's signed distance instead of drawing each hypothesis: the score's change
+    from the pose to a hypothesis must be about the change to the silhouette drawn there. Warping the pixel's
+    distances cost every move about as much as the moves' real differences (the pose itself was favoured); the
+    subpixel distances keep that error a fraction of it."""
+    mesh = cuboid()
+    image = render(mesh, R_TRUE, T_TRUE)
+    moves = [(1.0, 0.25), (1.0, 0.5), (0.99, 0.0), (1.01, 0.3), (0.98, -0.4)]
+    pixel, subpixel = warp_errors(image, mesh, 1, moves), warp_errors(image, mesh, 2, moves)
+    assert (pixel < 0).all()  # the old warp: every move scored worse than drawn, the pose kept
+    assert np.abs(subpixel).max() < 0.5 * np.abs(pixel).mean()
 
 
 def test_the_relative_band_is_a_fraction_of_the_square_root_of_the_projected_area() -> None:
@@ -298,3 +350,17 @@ def test_a_mesh_of_one_colour_is_refined_on_its_outline_its_parts_looked_for_onc
     R_outline, t_outline = refine_pose(image, box, K, wrong, 1.04 * T_TRUE, RefineConfig(rotation=True))
     np.testing.assert_array_equal(R, R_outline)
     np.testing.assert_array_equal(t, t_outline)
+
+
+def test_config_with_replaces_the_named_fields_and_refuses_unknown_ones() -> None:
+    base = RefineConfig(rotation=True)
+    assert config_with(base, "") is base
+    assert config_with(base, "default") is base
+    cfg = config_with(base, "warp_subpixel=1, rotation_steps_deg=(2.0, 1.0),exclusion_px=0.75")
+    assert (cfg.warp_subpixel, cfg.rotation_steps_deg, cfg.exclusion_px, cfg.rotation) == (1, (2.0, 1.0), 0.75, True)
+    with pytest.raises(ValueError, match="unknown refine settings"):
+        config_with(base, "rounds=2")
+    with pytest.raises(ValueError, match="no Python literal"):
+        config_with(base, "exclusion_px=wide")
+    with pytest.raises(ValueError, match="invalid refine config"):
+        config_with(base, "warp_subpixel=0")

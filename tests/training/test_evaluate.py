@@ -410,6 +410,7 @@ def test_patchpose_eval_weights_the_corners_of_a_calibrated_model_unless_asked_n
         ([], True, True, 2),
         (["--no-refine"], False, True, 2),
         (["--no-refine-parts", "--refine-rotation-rounds", "1"], True, False, 1),
+        (["--refine-set", "parts=False,rotation_rounds=3"], True, False, 3),
     ],
 )
 def test_patchpose_eval_refines_the_poses_of_a_model_with_a_mesh_unless_asked_not_to(
@@ -441,6 +442,17 @@ def test_patchpose_eval_ranks_three_detections_by_pose_score_unless_asked_not_to
     with pytest.raises(SystemExit) as refused:
         main([*argv, "--detect-candidates", "0"])
     assert refused.value.code == 2
+
+
+@pytest.mark.parametrize("bad", ["rounds=2", "warp_subpixel=0", "exclusion_px=wide"])
+def test_patchpose_eval_refuses_refine_settings_that_are_no_config(
+    dataset: BopDataset, tmp_path: Path, bad: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--dataset", str(dataset.root), "--models", str(tmp_path / "models"), "--out", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as refused:
+        main([*argv, "--refine-set", bad])
+    assert refused.value.code == 2
+    assert "--refine-set" in capsys.readouterr().err
 
 
 def test_patchpose_eval_refuses_a_calibration_measured_with_another_aggregation_rule(
