@@ -344,7 +344,8 @@ class _Search:
 
     @functools.cached_property
     def sd(self) -> NDArray[np.float32]:
-        """The pose's signed distance that :meth:`score` warps, smooth below a pixel (found when first warped)."""
+        """The pose's signed distance that :meth:`score` warps (:func:`subpixel_signed_distance` at ``subpixel``),
+        found when first warped: the rotation search, which draws its hypotheses, never needs it."""
         return subpixel_signed_distance(self._cover, self._subpixel)
 
     def _score_sd(self, sd: NDArray[np.float32], parts: NDArray[np.int64] | None) -> float:

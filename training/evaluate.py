@@ -1020,8 +1020,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument(
         "--refine-set", default="", metavar="NAME=VALUE,...",
-        help="with --refine, other fields of service.refine.RefineConfig replaced (Python literals), e.g. "
-        "warp_subpixel=1,exclusion_px=0.75 for the refinement before they changed (docs/benchmark.md)",
+        help="with --refine, fields of service.refine.RefineConfig replaced (Python literals; after the flags "
+        "above), e.g. warp_subpixel=2,exclusion_px=1.0 (tried, docs/benchmark.md)",
     )  # fmt: skip
     p.add_argument(
         "--detect-candidates", type=int, default=service["detect_candidates"].default, metavar="N",
