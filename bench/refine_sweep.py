@@ -6,8 +6,8 @@ translation, with ``rotation`` then the rotation and the translation again), onc
 ``RefineConfig`` overrides (``name=value,name=value``; ``default`` for none). Prints per run and setting the
 AD{D|I} < 10 % rate (ADI for symmetric objects) before and after, per visible fraction (unoccluded >= 0.99,
 0.6-0.99, < 0.6), the 2D < 5 px rate before and after (all poses), the median relative error of ``|t|`` after
-(absolute and signed), the median rotation error before and after (degrees, to the nearest symmetric equivalent of
-the truth), the fraction of rotations within ``ROTATION_WITHIN_DEG`` before and after, the median milliseconds
+(absolute and signed), the median rotation error before and after (degrees, to the symmetric equivalent of the truth
+nearest in 2D), the fraction of rotations within ``ROTATION_WITHIN_DEG`` before and after, the median milliseconds
 per refinement and how many poses it left as they were (as the estimator leaves those whose silhouette is off the
 image or too small). The service's defaults were chosen with it on the selection
 renders (``docs/benchmark.md``)::
@@ -49,8 +49,8 @@ ADD_THRESHOLD = 0.1
 """AD{D|I} threshold, fraction of the object's diameter."""
 PROJ_THRESHOLD_PX = 5.0
 """2D reprojection error threshold, px."""
-ROTATION_WITHIN_DEG = 8.0
-"""The rotation search's reach (``RefineConfig.rotation_range_deg``): the fraction of poses within it is reported."""
+ROTATION_WITHIN_DEG = RefineConfig().rotation_range_deg
+"""The rotation search's reach (8°): the fraction of poses within it is reported."""
 MAX_MODEL_POINTS = 2000
 VISIBILITY_BINS: tuple[tuple[str, float, float], ...] = (
     ("unoccluded", 0.99, 1.01),
