@@ -190,8 +190,8 @@ class RefineConfig:
 
 def config_with(config: RefineConfig, overrides: str) -> RefineConfig:
     """``config`` with the fields ``overrides`` names replaced: ``name=value,...``, each value a Python literal (tuples
-    included); ``""`` or ``"default"``: ``config`` itself. ``ValueError`` for an unknown field or a value that is no
-    literal (and the config's own checks)."""
+    included); ``""`` or ``"default"``: ``config`` itself. ``ValueError`` for an unknown field, a value that is no
+    literal, or one the config's own checks refuse (of the wrong kind too)."""
     if overrides.strip() in ("", "default"):
         return config
     fields = {}
@@ -204,7 +204,10 @@ def config_with(config: RefineConfig, overrides: str) -> RefineConfig:
     unknown = sorted(set(fields) - {f.name for f in dataclasses.fields(RefineConfig)})
     if unknown:
         raise ValueError(f"unknown refine settings {unknown}")
-    return dataclasses.replace(config, **fields)
+    try:
+        return dataclasses.replace(config, **fields)
+    except TypeError as exc:  # a literal of the wrong kind, e.g. None where the checks compare numbers
+        raise ValueError(f"invalid refine config {fields}: {exc}") from exc
 
 
 @dataclass(frozen=True)

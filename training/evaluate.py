@@ -1041,7 +1041,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                          parts=args.refine_parts),
             args.refine_set,
         )  # fmt: skip
-    except (ValueError, TypeError) as exc:
+    except ValueError as exc:
         p.error(f"--refine-set: {exc}")
     return args
 

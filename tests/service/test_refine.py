@@ -364,3 +364,5 @@ def test_config_with_replaces_the_named_fields_and_refuses_unknown_ones() -> Non
         config_with(base, "exclusion_px=wide")
     with pytest.raises(ValueError, match="invalid refine config"):
         config_with(base, "warp_subpixel=0")
+    with pytest.raises(ValueError, match="invalid refine config"):  # the wrong kind: compared, a TypeError inside
+        config_with(base, "scale_range=None")

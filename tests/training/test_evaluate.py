@@ -444,7 +444,7 @@ def test_patchpose_eval_ranks_three_detections_by_pose_score_unless_asked_not_to
     assert refused.value.code == 2
 
 
-@pytest.mark.parametrize("bad", ["rounds=2", "warp_subpixel=0", "exclusion_px=wide"])
+@pytest.mark.parametrize("bad", ["rounds=2", "warp_subpixel=0", "exclusion_px=wide", "scale_range=None"])
 def test_patchpose_eval_refuses_refine_settings_that_are_no_config(
     dataset: BopDataset, tmp_path: Path, bad: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
