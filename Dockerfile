@@ -8,11 +8,11 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
 # Only what the runtime needs: the base install of pyproject.toml is the service (no torch, no training).
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY service ./service
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip \
- && /opt/venv/bin/pip install . \
+ && /opt/venv/bin/pip install -c constraints.txt . \
  && /opt/venv/bin/python -c "import service.app, sys; assert 'torch' not in sys.modules"
 
 FROM python:3.11-slim
