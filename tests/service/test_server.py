@@ -41,7 +41,9 @@ def test_container_and_manifests_use_the_real_start_command_and_health_paths() -
     health = re.findall(r"http://127\.0\.0\.1:\{port\}(/[\w/]+)", dockerfile)
     assert health
     assert set(health) <= routes
-    assert "pip install ." in dockerfile
+    assert "pip install -c constraints.txt ." in dockerfile
+    assert "constraints.txt" in dockerfile.split("COPY", 1)[1].splitlines()[0]
+    assert "!constraints.txt" in (REPO / ".dockerignore").read_text().splitlines()
     assert "[train" not in dockerfile
     assert re.search(r"^USER \d+", dockerfile, re.M)
     deployment = (REPO / "deploy" / "k8s" / "deployment.yaml").read_text()
