@@ -42,7 +42,7 @@ def test_container_and_manifests_use_the_real_start_command_and_health_paths() -
     assert health
     assert set(health) <= routes
     assert "pip install -c constraints.txt ." in dockerfile
-    assert "constraints.txt" in dockerfile.split("COPY", 1)[1].splitlines()[0]
+    assert re.search(r"^COPY .*\bconstraints\.txt\b", dockerfile, re.M)
     assert "!constraints.txt" in (REPO / ".dockerignore").read_text().splitlines()
     assert "[train" not in dockerfile
     assert re.search(r"^USER \d+", dockerfile, re.M)
