@@ -43,5 +43,7 @@ def test_every_dependency_is_pinned_within_its_range() -> None:
         assert req.specifier.contains(pinned[name], prereleases=True), f"{name}=={pinned[name]} outside {req}"
 
 
-def test_torch_is_pinned_to_the_cpu_wheel_version() -> None:
+def test_torch_is_pinned_without_a_local_version() -> None:
+    """``pip freeze`` writes ``torch==2.13.0+cpu``; pyproject's ``==2.13.0`` matches that too, but as a pin it
+    would demand the local ``+cpu`` wheel, so the freeze's suffix must be stripped (constraints.txt's header)."""
     assert pins()["torch"] == Version("2.13.0")
