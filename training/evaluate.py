@@ -21,7 +21,8 @@ Outputs in ``OUT_DIR``:
   the same broken down by occlusion (``1 - visib_fract``) bins :data:`OCCLUSION_BINS`. Rates are fractions
   in [0, 1]; mean / median errors are over the instances that received a pose. Under ``calibration`` (per
   object and overall; ``None`` without any pose) how well the pose score predicts correctness
-  (:func:`calibration`).
+  (:func:`calibration`). Under ``environment`` the machine it ran on (:func:`training.environment.describe`:
+  library versions, CPU, instruction sets): the poses are deterministic on one machine, not across machines.
 * ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm), per
   object and overall, and under ``by_occlusion`` the same per occlusion bin (``None`` for an empty bin);
   ``--plots`` draws them (:mod:`training.plots`).
@@ -65,7 +66,7 @@ from service.model import ModelLoadError, OnnxModel, find_model_files
 from service.refine import RefineConfig, config_with
 from service.sampling import NoLatticePointError, mask_centres
 from service.settings import Settings
-from training import metrics
+from training import environment, metrics
 from training.bop import BopDataset, Frame, GtInstance
 from training.symmetry import object_symmetry
 
@@ -813,6 +814,7 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             "max_model_points": config.max_model_points,
             "estimator": asdict(config.estimator),
         },
+        "environment": environment.describe(),
         "notes": {
             "rates": "fractions in [0, 1] of ground-truth instances; a missing pose is a failure (infinite error)",
             "proj_2d_5px": "mean 2D reprojection error of the model points < 5 px",

@@ -11,6 +11,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import onnxruntime
 import pytest
 from numpy.typing import NDArray
 
@@ -330,6 +331,7 @@ def test_patchpose_eval_with_the_fixture_network_writes_bop_results(dataset: Bop
     for part in (metrics["objects"]["fixture"], metrics["overall"]):
         assert set(part["summary"]) == SUMMARY_KEYS
         assert set(part["by_occlusion"]) == {b.name for b in OCCLUSION_BINS}
+    assert metrics["environment"]["packages"]["onnxruntime"] == onnxruntime.__version__
     summary = metrics["overall"]["summary"]
     assert summary["n_instances"] == 4
     assert 0.0 <= summary["proj_2d_5px"] <= summary["pose_rate"] <= 1.0
