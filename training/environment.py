@@ -1,10 +1,11 @@
 """The machine an evaluation ran on: library versions, the CPU and its vector instruction sets.
 
 ``patchpose eval`` is deterministic on one machine (the same poses, bit for bit, run to run and under load)
-but the same model on the same renders can move by a few renders between machines: onnxruntime's and
-OpenCV's kernels are chosen by the CPU's instruction sets (AVX2, AVX-512, AMX), so the floating-point
-results differ in their last bits and borderline poses flip. :func:`describe` records what is needed to
-tell two runs' machines apart; a comparison of two models is paired only on runs of one machine.
+but the same model on the same renders can move by a few renders between machines, most likely because
+onnxruntime's and OpenCV's kernels are chosen by the CPU's instruction sets (AVX2, AVX-512, AMX), so the
+floating-point results differ in their last bits and borderline poses flip (not traced to one kernel).
+:func:`describe` records what is needed to tell two runs' machines apart; a comparison of two models is
+paired only on runs of one machine.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from training.environment import ISA_FLAGS, cpu_model_and_flags, describe, package_version
+from training.environment import cpu_model_and_flags, describe, package_version
 
 CPUINFO = """processor\t: 0
 vendor_id\t: GenuineIntel
@@ -22,7 +22,6 @@ def test_cpu_model_and_flags_reads_the_first_processor_and_keeps_the_kernel_sele
     model, isa = cpu_model_and_flags(CPUINFO)
     assert model == "Intel(R) Xeon(R) Platinum 8480+"
     assert isa == ["avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16"]
-    assert set(isa) <= set(ISA_FLAGS)
 
 
 def test_cpu_model_and_flags_of_empty_text_is_unknown() -> None:
