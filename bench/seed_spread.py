@@ -26,6 +26,7 @@ from training.evaluate import METRICS_FILE
 METRICS = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
 ALL = "all"
 RETAINED_BIN = "40-60 %"
+SEED = "seed"
 
 
 class SeedSpreadError(ValueError):
@@ -42,15 +43,19 @@ class Spread:
 
     @classmethod
     def of(cls, values: Sequence[float | None]) -> Spread:
-        if not values or any(v is None for v in values):
-            return cls(None, None, None)
         known = [float(v) for v in values if v is not None]
+        if not known or len(known) < len(values):
+            return cls(None, None, None)
         return cls(sum(known) / len(known), min(known), max(known))
 
     def cell(self) -> str:
         if self.mean is None or self.lo is None or self.hi is None:
             return "-"
         return f"{self.mean:.3f} ({self.lo:.3f}–{self.hi:.3f})"
+
+
+BinSpreads = dict[str, tuple[int, dict[str, Spread]]]
+"""Per bin: the instance count and each metric's :class:`Spread`."""
 
 
 def bins_of(metrics: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
@@ -69,23 +74,22 @@ def load(run: Path) -> dict[str, Any]:
     return metrics
 
 
-BinSpreads = dict[str, tuple[int, dict[str, Spread]]]
-"""Per bin: the instance count and each metric's :class:`Spread`."""
-
-
 def set_spread(runs: Sequence[Mapping[str, Any]]) -> BinSpreads:
     """Per bin of one set's runs: its instance count and each metric's :class:`Spread`.
 
-    Raises :class:`SeedSpreadError` unless every run covers the same split, limit and bins with the same instance
-    counts (one set of renders) at distinct seeds.
+    Raises :class:`SeedSpreadError` unless the runs are one evaluation at distinct seeds: the same split and
+    configuration (limit, patches, estimator; all but the seed) and the same instance count in every bin.
     """
     if not runs:
         raise SeedSpreadError("a set needs at least one run")
+    setups = [(m["split"], {k: v for k, v in m["config"].items() if k != SEED}) for m in runs]
+    if any(s != setups[0] for s in setups):
+        raise SeedSpreadError("the runs differ in split or configuration beyond the seed")
     per_run = [bins_of(m) for m in runs]
     counts = [{b: s["n_instances"] for b, s in bins.items()} for bins in per_run]
     if any(c != counts[0] for c in counts):
         raise SeedSpreadError(f"the runs hold different renders per bin: {counts}")
-    seeds = [m["config"]["seed"] for m in runs]
+    seeds = [m["config"][SEED] for m in runs]
     if len(set(seeds)) != len(seeds):
         raise SeedSpreadError(f"the runs repeat a seed: {seeds}")
     return {

@@ -14,12 +14,16 @@ def summary(n: int, px: float | None, add: float | None) -> dict[str, object]:
     return {"n_instances": n, "proj_2d_5px": px, "add_adi_10pct": add}
 
 
-def write(run: Path, seed: int, bins: dict[str, tuple[int, float | None, float | None]]) -> Path:
+def write(run: Path, seed: int, bins: dict[str, tuple[int, float | None, float | None]], num_patches: int = 64) -> Path:
     """A run whose ``all`` summary is ``bins["all"]`` and whose occlusion bins are the rest (plus an empty one)."""
     run.mkdir(parents=True)
     by_occlusion = {b: summary(*v) for b, v in bins.items() if b != "all"}
     by_occlusion["80-100 %"] = summary(0, None, None)
-    metrics = {"config": {"seed": seed}, "overall": {"summary": summary(*bins["all"]), "by_occlusion": by_occlusion}}
+    metrics = {
+        "split": "test",
+        "config": {"seed": seed, "num_patches": num_patches},
+        "overall": {"summary": summary(*bins["all"]), "by_occlusion": by_occlusion},
+    }
     (run / "metrics.json").write_text(json.dumps(metrics))
     return run
 
@@ -61,6 +65,9 @@ def test_runs_of_other_renders_or_one_seed_twice_are_refused(
         bench.set_spread([bench.load(a), bench.load(b)])
     with pytest.raises(bench.SeedSpreadError, match="repeat a seed"):
         bench.set_spread([bench.load(a), bench.load(c)])
+    d = write(tmp_path / "d", 1, {"all": (4, 1.0, 1.0), "0 %": (4, 1.0, 1.0)}, num_patches=128)
+    with pytest.raises(bench.SeedSpreadError, match="configuration"):
+        bench.set_spread([bench.load(a), bench.load(d)])
     assert bench.main(["--set", f"x={a},{c}"]) == 2
     assert "repeat a seed" in capsys.readouterr().err
     assert bench.main(["--set", f"x={tmp_path / 'none'}"]) == 2
