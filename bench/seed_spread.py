@@ -21,9 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from training.evaluate import METRICS_FILE
+from training.evaluate import HEADLINE_RATES, METRICS_FILE
+from training.metrics import retained
 
-METRICS = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
+METRICS = HEADLINE_RATES
 ALL = "all"
 RETAINED_BIN = "40-60 %"
 SEED = "seed"
@@ -99,11 +100,9 @@ def set_spread(runs: Sequence[Mapping[str, Any]]) -> BinSpreads:
 
 def kept(unoccluded: BinSpreads, occluded: BinSpreads) -> float | None:
     """Mean 2D rate at 40-60 % of ``occluded`` over the mean unoccluded one (``None`` without either, or at 0)."""
-    base = unoccluded[ALL][1]["proj_2d_5px"].mean
-    if RETAINED_BIN not in occluded or base is None or base == 0:
+    if RETAINED_BIN not in occluded:
         return None
-    occ = occluded[RETAINED_BIN][1]["proj_2d_5px"].mean
-    return None if occ is None else occ / base
+    return retained(occluded[RETAINED_BIN][1]["proj_2d_5px"].mean, unoccluded[ALL][1]["proj_2d_5px"].mean)
 
 
 def table(sets: Mapping[str, Sequence[Mapping[str, Any]]], unoccluded: str | None = None) -> str:

@@ -26,10 +26,11 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from training.evaluate import METRICS_FILE
+from training import metrics
+from training.evaluate import HEADLINE_RATES, METRICS_FILE
 from training.suite import KINDS, SUITE_BINS
 
-METRICS = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
+METRICS = HEADLINE_RATES
 RETAINED_BIN = "40-60"
 
 
@@ -42,8 +43,7 @@ def rate(root: Path, obj: str, kind: str, bin_name: str, metric: str) -> float |
 
 def retained(rates: dict[str, float | None]) -> float | None:
     """The 40-60 % rate over the unoccluded one (``None`` when either is missing or the unoccluded is 0)."""
-    base, occ = rates.get("0"), rates.get(RETAINED_BIN)
-    return None if base is None or occ is None or base == 0 else occ / base
+    return metrics.retained(rates.get(RETAINED_BIN), rates.get("0"))
 
 
 def _fmt(v: float | None) -> str:

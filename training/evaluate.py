@@ -73,6 +73,8 @@ from training.symmetry import object_symmetry
 RESULTS_FILE = "results.csv"
 METRICS_FILE = "metrics.json"
 CURVES_FILE = "curves.json"
+HEADLINE_RATES = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
+"""The summary's two accuracy rates (``metrics.json``), with the labels the benchmark tables print."""
 PLOT_FILES = ("curves_2d.png", "curves_add.png")
 """What ``--plots`` writes next to ``curves.json``: 2D and AD{D|I} accuracy curves per occlusion bin."""
 CALIBRATION_PLOT_FILE = "calibration.png"

@@ -183,3 +183,11 @@ def auc(errors: ArrayLike, max_threshold: float) -> float:
 def auc_adds(errors_mm: ArrayLike, max_threshold_mm: float = AUC_ADDS_MAX_MM) -> float:
     """PoseCNN / YCB-Video AUC of ADD-S errors (N,) mm for thresholds 0-10 cm, in [0, 1] (perfect = 1.0)."""
     return auc(errors_mm, max_threshold_mm)
+
+
+def retained(occluded_rate: float | None, unoccluded_rate: float | None) -> float | None:
+    """The fraction of ``unoccluded_rate`` that ``occluded_rate`` keeps (the benchmark's "kept at 40-60 %");
+    ``None`` when either rate is missing or the unoccluded rate is 0 (nothing to keep)."""
+    if occluded_rate is None or unoccluded_rate is None or unoccluded_rate == 0:
+        return None
+    return occluded_rate / unoccluded_rate

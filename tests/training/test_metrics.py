@@ -185,3 +185,11 @@ def test_relative_depth_error_is_the_distance_ratio_minus_one() -> None:
     assert metrics.relative_depth_error([0.0, 0.0, 800.0], [0.0, 0.0, 800.0]) == 0.0
     assert metrics.relative_depth_error([0.0, 0.0, 880.0], [0.0, 0.0, 800.0]) == pytest.approx(0.1)
     assert metrics.relative_depth_error([30.0, 40.0, 0.0], [0.0, 0.0, 100.0]) == pytest.approx(-0.5)  # |t| = 50
+
+
+def test_retained_is_the_occluded_rate_over_the_unoccluded_one_and_none_without_one() -> None:
+    assert metrics.retained(0.6, 0.75) == pytest.approx(0.8)
+    assert metrics.retained(0.0, 0.5) == 0.0
+    assert metrics.retained(0.1, 0.0) is None  # nothing to keep of 0
+    assert metrics.retained(None, 0.5) is None
+    assert metrics.retained(0.5, None) is None
