@@ -1,9 +1,13 @@
-"""service.client: image encoding, form fields, retries on 503 with Retry-After, typed errors."""
+"""service.client: image encoding, form fields, retries on 503 with Retry-After, typed errors, for both clients."""
 
 from __future__ import annotations
 
 import asyncio
+import inspect
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import httpx
@@ -23,8 +27,40 @@ from service.client import (
 )
 from service.schemas import Camera, Region
 
+Handler = Callable[[httpx.Request], httpx.Response]
+
 POSE_BODY = {"image_width": 4, "image_height": 3, "instances": [], "timings_ms": {}}
+DETECT_BODY = {"image_width": 1, "image_height": 1, "detections": [], "timings_ms": {}}
 FAST = RetryPolicy(attempts=3, backoff_s=0.0, max_backoff_s=0.0)
+SLOW = RetryPolicy(attempts=3, backoff_s=0.5, max_backoff_s=10.0)
+KINDS = ["sync", "async"]
+
+
+def call(kind: str, handler: Handler, method: str, *args: Any, retry: RetryPolicy = FAST, **kwargs: Any) -> Any:
+    """``method(*args, **kwargs)`` of a fresh ``kind`` ("sync" or "async") client served by ``handler``."""
+    transport = httpx.MockTransport(handler)
+    if kind == "sync":
+        with PoseClient("http://x", retry=retry, transport=transport) as client:
+            return getattr(client, method)(*args, **kwargs)
+
+    async def run() -> Any:
+        async with AsyncPoseClient("http://x", retry=retry, transport=transport) as client:
+            return await getattr(client, method)(*args, **kwargs)
+
+    return asyncio.run(run())
+
+
+@pytest.fixture
+def sleeps(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """The waits (s) either client asks for, recorded instead of slept."""
+    waited: list[float] = []
+
+    async def async_sleep(seconds: float) -> None:
+        waited.append(seconds)
+
+    monkeypatch.setattr(time, "sleep", waited.append)
+    monkeypatch.setattr(asyncio, "sleep", async_sleep)
+    return waited
 
 
 def test_encode_array_path_and_bytes(tmp_path: Path) -> None:
@@ -32,14 +68,16 @@ def test_encode_array_path_and_bytes(tmp_path: Path) -> None:
     rgb[..., 0] = 255
     name, data, kind = encode_image(rgb)
     assert (name, kind) == ("image.png", "image/png")
-    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1], rgb)
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None
+    np.testing.assert_array_equal(decoded[..., ::-1], rgb)
     path = tmp_path / "a.jpg"
     path.write_bytes(b"\xff\xd8\xff123")
     assert encode_image(path) == ("a.jpg", b"\xff\xd8\xff123", "image/jpeg")
     assert encode_image(str(path))[1] == b"\xff\xd8\xff123"
     assert encode_image(data)[2] == "image/png"
     with pytest.raises(ValueError, match="uint8"):
-        encode_image(np.zeros((3, 4), np.float32))  # type: ignore[arg-type]
+        encode_image(np.zeros((3, 4), np.float32))
 
 
 def test_pose_form_fields() -> None:
@@ -59,35 +97,58 @@ def test_retry_delay_honours_retry_after_and_caps() -> None:
     assert [policy.delay_s(k, None) for k in range(4)] == [0.5, 1.0, 2.0, 3.0]
 
 
-def test_503_is_retried_then_succeeds() -> None:
+def test_retry_decision() -> None:
+    policy = RetryPolicy(attempts=3, backoff_s=0.5)
+    request = httpx.Request("GET", "http://x/models")
+    assert policy.retry_delay_s(0, httpx.Response(503, headers={"Retry-After": "2"})) == 2.0
+    assert policy.retry_delay_s(1, httpx.ConnectError("refused", request=request)) == 1.0
+    assert policy.retry_delay_s(2, httpx.Response(503)) is None  # the last try is final
+    assert policy.retry_delay_s(0, httpx.Response(500)) is None
+    assert policy.retry_delay_s(0, httpx.Response(200)) is None
+    assert policy.retry_delay_s(0, httpx.ReadTimeout("slow", request=request)) is None
+    with pytest.raises(ValueError, match="attempts"):
+        RetryPolicy(attempts=0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize(("headers", "waits"), [({"Retry-After": "2"}, [2.0, 2.0]), ({}, [0.5, 1.0])])
+def test_503_is_retried_honouring_retry_after(
+    kind: str, headers: dict[str, str], waits: list[float], sleeps: list[float]
+) -> None:
     calls: list[httpx.Request] = []
 
     def handler(request: httpx.Request) -> httpx.Response:
         calls.append(request)
         if len(calls) < 3:
-            return httpx.Response(503, json={"error": "busy", "code": "overloaded"}, headers={"Retry-After": "0"})
+            return httpx.Response(503, json={"error": "busy", "code": "overloaded"}, headers=headers)
         return httpx.Response(200, json=POSE_BODY)
 
-    with PoseClient("http://x", retry=FAST, transport=httpx.MockTransport(handler)) as client:
-        res = client.pose(b"\x89PNG...", objects="ape", seed=1)
+    res = call(kind, handler, "pose", b"\x89PNG...", objects="ape", seed=1, retry=SLOW)
     assert (res.image_width, res.instances) == (4, [])
     assert len(calls) == 3
+    assert sleeps == waits
     body = calls[-1].content
     assert b'name="image"' in body
     assert b'name="objects"' in body
     assert b"ape" in body
 
 
-def test_503_after_every_attempt_raises_service_unavailable() -> None:
-    transport = httpx.MockTransport(lambda r: httpx.Response(503, json={"error": "loading", "code": "not_ready"}))
-    with (
-        PoseClient("http://x", retry=FAST, transport=transport) as client,
-        pytest.raises(ServiceUnavailableError) as info,
-    ):
-        client.models()
+@pytest.mark.parametrize("kind", KINDS)
+def test_503_after_every_attempt_raises_service_unavailable(kind: str, sleeps: list[float]) -> None:
+    calls: list[httpx.Request] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(request)
+        return httpx.Response(503, json={"error": "loading", "code": "not_ready"}, headers={"Retry-After": "1"})
+
+    with pytest.raises(ServiceUnavailableError) as info:
+        call(kind, handler, "models", retry=SLOW)
     assert (info.value.status, info.value.code, info.value.message) == (503, "not_ready", "loading")
+    assert len(calls) == 3
+    assert sleeps == [1.0, 1.0]
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize(
     ("status", "cls"),
     [
@@ -98,24 +159,26 @@ def test_503_after_every_attempt_raises_service_unavailable() -> None:
         (413, PayloadTooLargeError),
     ],
 )
-def test_error_statuses_raise_typed_errors_without_retry(status: int, cls: type[Exception]) -> None:
+def test_error_statuses_raise_typed_errors_without_retry(
+    kind: str, status: int, cls: type[Exception], sleeps: list[float]
+) -> None:
     calls = []
 
     def handler(request: httpx.Request) -> httpx.Response:
         calls.append(request)
         return httpx.Response(status, json={"error": "server says no", "code": "some_code", "field": "x"})
 
-    with (
-        PoseClient("http://x", retry=FAST, transport=httpx.MockTransport(handler)) as client,
-        pytest.raises(cls) as info,
-    ):
-        client.pose(b"\x89PNG")
+    with pytest.raises(cls) as info:
+        call(kind, handler, "pose", b"\x89PNG")
     assert "server says no" in str(info.value)
     assert info.value.body["field"] == "x"  # type: ignore[attr-defined]
+    assert (info.value.status, info.value.code) == (status, "some_code")  # type: ignore[attr-defined]
     assert len(calls) == 1
+    assert sleeps == []
 
 
-def test_refused_connection_is_retried() -> None:
+@pytest.mark.parametrize("kind", KINDS)
+def test_refused_connection_is_retried(kind: str, sleeps: list[float]) -> None:
     calls = []
 
     def handler(request: httpx.Request) -> httpx.Response:
@@ -124,30 +187,157 @@ def test_refused_connection_is_retried() -> None:
             raise httpx.ConnectError("refused", request=request)
         return httpx.Response(200, json={"models": []})
 
-    with PoseClient("http://x", retry=FAST, transport=httpx.MockTransport(handler)) as client:
-        assert client.models() == []
+    assert call(kind, handler, "models", retry=SLOW) == []
     assert len(calls) == 2
+    assert sleeps == [0.5]
 
 
-def test_ready_and_live() -> None:
+@pytest.mark.parametrize("kind", KINDS)
+def test_refused_every_time_raises_the_connect_error(kind: str, sleeps: list[float]) -> None:
+    calls = []
+
     def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(request)
+        raise httpx.ConnectError("refused", request=request)
+
+    with pytest.raises(httpx.ConnectError, match="refused"):
+        call(kind, handler, "detect", b"\x89PNG", retry=SLOW)
+    assert len(calls) == 3
+    assert sleeps == [0.5, 1.0]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_other_transport_errors_are_not_retried(kind: str, sleeps: list[float]) -> None:
+    calls = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(request)
+        raise httpx.ReadTimeout("slow", request=request)
+
+    with pytest.raises(httpx.ReadTimeout):
+        call(kind, handler, "models", retry=SLOW)
+    assert len(calls) == 1
+    assert sleeps == []
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_ready_and_live_take_one_try(kind: str, sleeps: list[float]) -> None:
+    calls: list[str] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(request.url.path)
         return httpx.Response(200 if request.url.path == "/health/live" else 503, json={})
 
-    with PoseClient("http://x", transport=httpx.MockTransport(handler)) as client:
-        assert client.live()
-        assert not client.ready()
+    def refused(request: httpx.Request) -> httpx.Response:
+        calls.append(request.url.path)
+        raise httpx.ConnectError("refused", request=request)
+
+    assert call(kind, handler, "live", retry=SLOW)
+    assert not call(kind, handler, "ready", retry=SLOW)
+    assert not call(kind, refused, "live", retry=SLOW)
+    assert not call(kind, refused, "ready", retry=SLOW)
+    assert calls == ["/health/live", "/health/ready"] * 2
+    assert sleeps == []
 
 
-def test_overlay_returns_png_bytes_and_sends_the_query() -> None:
+@pytest.mark.parametrize("kind", KINDS)
+def test_overlay_returns_png_bytes_and_sends_the_query(kind: str) -> None:
     seen = []
 
     def handler(request: httpx.Request) -> httpx.Response:
-        seen.append(request.url.params.get("overlay"))
+        seen.append((request.url.path, request.url.params.get("overlay")))
         return httpx.Response(200, content=b"\x89PNGdata", headers={"content-type": "image/png"})
 
-    with PoseClient("http://x", transport=httpx.MockTransport(handler)) as client:
-        assert client.overlay(b"\x89PNG") == b"\x89PNGdata"
-    assert seen == ["true"]
+    assert call(kind, handler, "overlay", b"\x89PNG") == b"\x89PNGdata"
+    assert seen == [("/pose", "true")]
+
+
+def served(request: httpx.Request) -> httpx.Response:
+    """A 200 answer for each endpoint (under any base path)."""
+    if request.url.params.get("overlay") == "true":
+        return httpx.Response(200, content=b"\x89PNGdata", headers={"content-type": "image/png"})
+    bodies: dict[str, Any] = {"pose": POSE_BODY, "detect": DETECT_BODY, "models": {"models": []}}
+    return httpx.Response(200, json=bodies.get(request.url.path.rpartition("/")[2], {}))
+
+
+def snapshot(request: httpx.Request) -> tuple[str, str, list[tuple[str, str]], bytes]:
+    """Method, URL, headers and body of ``request``, its random multipart boundary replaced by ``BOUNDARY``."""
+    boundary = request.headers.get("content-type", "").partition("boundary=")[2]
+    if not boundary:
+        return request.method, str(request.url), list(request.headers.items()), request.content
+    headers = [(key, value.replace(boundary, "BOUNDARY")) for key, value in request.headers.items()]
+    return request.method, str(request.url), headers, request.content.replace(boundary.encode(), b"BOUNDARY")
+
+
+def test_both_clients_send_identical_requests(tmp_path: Path) -> None:
+    path = tmp_path / "a.jpg"
+    path.write_bytes(b"\xff\xd8\xff123")
+    rgb = np.full((3, 4, 3), 7, np.uint8)
+    camera = {"fx": 1.0, "fy": 2.0, "cx": 3.0, "cy": 4.0}
+    script: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = [
+        ("pose", (rgb,), {"objects": ["ape", "can"], "camera": camera, "region": (1, 2, 3, 4), "seed": 7}),
+        ("pose", (path,), {"num_patches": 32, "max_instances": 2}),
+        ("overlay", (b"\x89PNG",), {"objects": "ape", "region": {"x": 0, "y": 0, "w": 2, "h": 2}}),
+        ("detect", (str(path),), {"objects": ["ape"], "max_instances": 1}),
+        ("models", (), {}),
+        ("ready", (), {}),
+        ("live", (), {}),
+    ]
+    sent: dict[str, list[tuple[str, str, list[tuple[str, str]], bytes]]] = {"sync": [], "async": []}
+    results: dict[str, list[Any]] = {}
+
+    def recorder(kind: str) -> Handler:
+        def handler(request: httpx.Request) -> httpx.Response:
+            sent[kind].append(snapshot(request))
+            return served(request)
+
+        return handler
+
+    headers = {"x-api-key": "k"}
+    with PoseClient("http://x/api", transport=httpx.MockTransport(recorder("sync")), headers=headers) as client:
+        results["sync"] = [getattr(client, name)(*args, **kwargs) for name, args, kwargs in script]
+
+    async def run() -> list[Any]:
+        transport = httpx.MockTransport(recorder("async"))
+        async with AsyncPoseClient("http://x/api", transport=transport, headers=headers) as client:
+            return [await getattr(client, name)(*args, **kwargs) for name, args, kwargs in script]
+
+    results["async"] = asyncio.run(run())
+    assert sent["sync"] == sent["async"]
+    assert results["sync"] == results["async"]
+    assert [(method, url) for method, url, _, _ in sent["sync"]] == [
+        ("POST", "http://x/api/pose"),
+        ("POST", "http://x/api/pose"),
+        ("POST", "http://x/api/pose?overlay=true"),
+        ("POST", "http://x/api/detect"),
+        ("GET", "http://x/api/models"),
+        ("GET", "http://x/api/health/ready"),
+        ("GET", "http://x/api/health/live"),
+    ]
+    assert all(("x-api-key", "k") in request_headers for _, _, request_headers, _ in sent["sync"])
+    first = sent["sync"][0][3]
+    assert b'name="objects"\r\n\r\nape,can\r\n' in first
+    assert b'name="seed"\r\n\r\n7\r\n' in first
+    assert b'filename="image.png"' in first
+    assert b'name="num_patches"\r\n\r\n32\r\n' in sent["sync"][1][3]
+    assert b'filename="a.jpg"' in sent["sync"][3][3]
+
+
+def test_public_methods_keep_their_signatures_and_docs() -> None:
+    transport = httpx.MockTransport(served)
+    client = PoseClient("http://x", transport=transport)
+    aclient = AsyncPoseClient("http://x", transport=transport)
+    params = ["image", "objects", "camera", "region", "num_patches", "seed", "max_instances"]
+    for name, expected in [("pose", params), ("overlay", params), ("detect", ["image", "objects", "max_instances"])]:
+        for method in (getattr(client, name), getattr(aclient, name)):
+            assert list(inspect.signature(method).parameters) == expected
+            assert method.__name__ == name
+            assert method.__doc__
+    assert inspect.iscoroutinefunction(aclient.pose)
+    assert not inspect.iscoroutinefunction(client.pose)
+    assert PoseClient.models(client) == []  # called on the class, with the client first
+    client.close()
+    asyncio.run(aclient.aclose())
 
 
 def test_async_client_retries_and_parses() -> None:
@@ -157,16 +347,15 @@ def test_async_client_retries_and_parses() -> None:
         calls.append(request)
         if len(calls) == 1:
             return httpx.Response(503, json={"error": "busy", "code": "overloaded"}, headers={"Retry-After": "0"})
-        if request.url.path == "/detect":
-            return httpx.Response(200, json={"image_width": 1, "image_height": 1, "detections": [], "timings_ms": {}})
-        return httpx.Response(200, json=POSE_BODY)
+        return served(request)
 
     async def run() -> None:
         async with AsyncPoseClient("http://x", retry=FAST, transport=httpx.MockTransport(handler)) as client:
             assert (await client.pose(b"\x89PNG", region={"x": 0, "y": 0, "w": 2, "h": 2})).image_height == 3
             assert (await client.detect(b"\x89PNG", objects=["ape"])).detections == []
+            pending = client.pose(np.zeros((2, 2), np.uint8))  # the image is encoded when awaited
             with pytest.raises(ValueError, match="uint8"):
-                await client.pose(np.zeros((2, 2), np.uint8))
+                await pending
 
     asyncio.run(run())
     assert len(calls) == 3
