@@ -13,12 +13,14 @@ Writes into ``--out``:
 * the object's mesh (copied from the checkpoint's ``mesh_path``, same file name);
 * ``config.json``: the network and training configuration, the metadata, the camera and distance
   range of the training renders, and the heatmap reach;
-* the run's ``train_log.csv`` and ``val_log.jsonl`` when they lie beside the checkpoint; when the run
-  started from another checkpoint (``patchpose train --init``), the logs of each earlier phase too, as
-  ``phase<k>_train_log.csv`` / ``phase<k>_val_log.jsonl`` (oldest phase 1, cut at the iteration the next
-  phase started from), and ``config.json`` lists the phases; when the oldest run started from an exported
-  model directory (``--init models/NAME``), that directory's phases and logs come first, as the run's
-  snapshot recorded them when it started (:mod:`training.lineage`);
+* one ``train_log.csv`` and one ``val_log.jsonl`` for every training phase of the model (the layout of
+  :mod:`training.lineage`: a leading ``phase`` column, a ``"phase"`` key in each validation record; oldest
+  phase 1). The phases are the checkpoint's run and, when it started from another checkpoint (``patchpose
+  train --init``), each earlier run, their logs read from beside their checkpoints and cut at the
+  checkpoint's iteration (for an earlier phase, the iteration the next phase started from); when the oldest
+  run started from an exported model directory (``--init models/NAME``), that directory's phases and logs
+  come first, as the run's snapshot recorded them when it started. ``config.json`` lists the phases when
+  there is more than one. The directory's previous logs are replaced, old-layout ``phase<k>_*`` logs too;
 * with ``--eval-report LABEL:EVAL_DIR:ROOT:SPLIT`` (repeatable; ``EVAL_DIR`` written by ``patchpose eval``
   for this model on that BOP split): ``validation.json``, per label the ``patchpose eval`` summary of
   the model and its occlusion breakdown (for a symmetric object eval already measures the 2D error
@@ -49,7 +51,16 @@ from service.metadata import ModelMetadata
 from service.model import MODEL_FILE, OnnxModel
 from training.bop import BopDataset
 from training.checkpoint import Checkpoint, CheckpointError, CheckpointFields, load_checkpoint
-from training.lineage import CONFIG_FILE, RUN_LOGS, LineageError, inherited_history, training_phases
+from training.lineage import (
+    CONFIG_FILE,
+    RUN_LOGS,
+    LineageError,
+    PhaseLogs,
+    inherited_history,
+    join_phase_logs,
+    replace_logs,
+    training_phases,
+)
 from training.loop import logs_up_to
 from training.mesh import mesh_files
 from training.patches import FramePool, corner_reachability
@@ -117,10 +128,12 @@ def training_reachability(ckpt: Checkpoint, max_frames: int = 100) -> float | No
     return corner_reachability(pool, ckpt.network, np.random.default_rng(0))
 
 
-def copy_phase_logs(path: Path, up_to_iteration: int, out_dir: Path, prefix: str) -> None:
-    """Copy the logs beside checkpoint ``path``, keeping the records of iterations ``<= up_to_iteration``."""
-    for name, text in logs_up_to(Path(path).parent, up_to_iteration).items():
-        (Path(out_dir) / f"{prefix}{name}").write_text(text)
+def phase_logs(path: Path, up_to_iteration: int) -> PhaseLogs:
+    """The logs beside checkpoint ``path`` (those that exist), keeping the records of iterations ``<= up_to_iteration``.
+
+    A phase's logs as its run wrote them (:func:`training.loop.logs_up_to`).
+    """
+    return logs_up_to(Path(path).parent, up_to_iteration)
 
 
 def load_for_export(ckpt_path: Path, load: Callable[[Path], C]) -> C:
@@ -144,10 +157,19 @@ def exported_metadata(ckpt: CheckpointFields[Any], out_dir: Path, version: str) 
     return meta, mesh
 
 
+def copy_mesh_files(mesh: Path, out_dir: Path) -> None:
+    """Copy the mesh and its textures into ``out_dir``."""
+    for f in mesh_files(mesh):
+        shutil.copyfile(f, Path(out_dir) / f.name)
+
+
 def copy_run_files(mesh: Path, ckpt_path: Path, out_dir: Path) -> None:
-    """Copy the mesh with its textures and the run's logs (:data:`RUN_LOGS`, when present) into ``out_dir``."""
-    for f in mesh_files(mesh):  # the mesh and its textures
-        shutil.copyfile(f, out_dir / f.name)
+    """Copy the mesh with its textures and the run's logs (:data:`RUN_LOGS`, when present) into ``out_dir``.
+
+    The logs as the run wrote them: for a model of one run without a history (``patchpose export-baseline``);
+    :func:`export` writes the logs of every phase instead (:func:`training.lineage.join_phase_logs`).
+    """
+    copy_mesh_files(mesh, out_dir)
     for log in RUN_LOGS:  # the training run's logs travel with the model
         if (Path(ckpt_path).parent / log).is_file():
             shutil.copyfile(Path(ckpt_path).parent / log, out_dir / log)
@@ -224,8 +246,8 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
     out: dict[str, Any] = {
         "model": meta.name,
         "note": (
-            "summary: patchpose eval (detection in the loop, the service's PoseEstimator on the exported ONNX, "
-            "with the estimator settings given; rescale, weighted_pnp: the model's metadata.rescale and "
+            "summary: patchpose eval (detection in the loop, the service's pipeline on the exported ONNX, "
+            "with the pipeline settings given; rescale, weighted_pnp: the model's metadata.rescale and "
             "metadata.corner_noise calibrations; refine: the silhouette refinement with the model's mesh); "
             "rates are fractions; for symmetric objects the 2D error is against the closest symmetric ground truth"
         ),
@@ -237,7 +259,7 @@ def write_validation(out_dir: Path, reports: Sequence[tuple[str, Path, Path, str
         obj = report["objects"][meta.name]
         out[label] = {
             "dataset": f"{Path(root).name}/{split}",
-            "estimator": report["config"]["estimator"],
+            "pipeline": report["config"]["pipeline"],
             "summary": obj["summary"],
             "by_occlusion": obj["by_occlusion"],
         }
@@ -273,14 +295,16 @@ def export(ckpt_path: Path, out_dir: Path, version: str = "1", opset: int = DEFA
     try:
         phases = training_phases(ckpt_path, ckpt)
         inherited, inherited_logs = inherited_history(*phases[0])
+        logs: dict[int, PhaseLogs] = dict(inherited_logs)
+        for k, (path, phase) in enumerate(phases, start=len(inherited) + 1):
+            if own := phase_logs(path, phase.iteration):
+                logs[k] = own
+        joined = join_phase_logs(logs)  # before anything is written: a history that cannot be joined stops here
     except LineageError as exc:
         raise ExportError(str(exc)) from exc
     export_onnx(ckpt, meta, onnx_path, opset)
-    copy_run_files(mesh, ckpt_path, out_dir)
-    for name, text in inherited_logs.items():
-        (out_dir / name).write_text(text, newline="")  # verbatim, as exported_history read it
-    for k, (path, phase) in enumerate(phases[:-1], start=len(inherited) + 1):
-        copy_phase_logs(path, phase.iteration, out_dir, f"phase{k}_")
+    copy_mesh_files(mesh, out_dir)
+    replace_logs(out_dir, joined)
     config = export_config(ckpt, meta)
     if len(inherited) + len(phases) > 1:
         config["phases"] = inherited + [

@@ -1,3 +1,5 @@
+import csv
+import io
 import json
 import shutil
 from pathlib import Path
@@ -19,11 +21,23 @@ from training.checkpoint import (
     save_checkpoint,
 )
 from training.export import CONFIG_FILE, ExportError, export, main, write_samples
-from training.lineage import INIT_HISTORY_DIR, snapshot_history
+from training.lineage import (
+    INIT_HISTORY_DIR,
+    LineageError,
+    exported_history,
+    history_files,
+    is_joined,
+    join_phase_logs,
+    snapshot_history,
+    split_phase_logs,
+)
+from training.loop import TRAIN_LOG, VAL_LOG
 from training.network import PatchHeatmapNet, preset
 from training.train import model_metadata
 
 from .fake_bop import OBJ_ID, SIZE_MM, write_fake_bop
+
+MODELS = Path(__file__).resolve().parents[2] / "models"
 
 
 def _checkpoint(tmp_path: Path, run: str = "run", iteration: int = 7, init: Path | None = None) -> Path:
@@ -97,75 +111,170 @@ def test_samples_copy_images_and_ground_truth(tmp_path: Path) -> None:
         write_samples(tmp_path / "model", OBJ_ID, [(root, "test", 5)])
 
 
+def test_phase_logs_join_into_one_log_of_each_kind_and_split_back() -> None:
+    logs = {
+        1: {TRAIN_LOG: "iteration,loss\r\n2,1.0\r\n4,0.5\n", VAL_LOG: '{"iteration": 4, "x": 1.5e-05}\n'},
+        2: {TRAIN_LOG: "iteration,loss,lr\n3,0.3,1e-4\n"},  # a column more, no validation
+        3: {VAL_LOG: '{"iteration": 5, "x": NaN}\n\n'},
+    }
+    joined = join_phase_logs(logs)
+    assert joined[TRAIN_LOG] == "phase,iteration,loss,lr\n1,2,1.0,\n1,4,0.5,\n2,3,0.3,1e-4\n"
+    assert joined[VAL_LOG] == '{"phase": 1, "iteration": 4, "x": 1.5e-05}\n{"phase": 3, "iteration": 5, "x": NaN}\n'
+    assert is_joined(TRAIN_LOG, joined[TRAIN_LOG])
+    assert is_joined(VAL_LOG, joined[VAL_LOG])
+    assert not is_joined(TRAIN_LOG, logs[1][TRAIN_LOG])
+    assert not is_joined(VAL_LOG, logs[1][VAL_LOG])
+    assert split_phase_logs(joined) == {
+        1: {TRAIN_LOG: "iteration,loss\n2,1.0\n4,0.5\n", VAL_LOG: '{"iteration": 4, "x": 1.5e-05}\n'},
+        2: {TRAIN_LOG: "iteration,loss,lr\n3,0.3,1e-4\n"},
+        3: {VAL_LOG: '{"iteration": 5, "x": NaN}\n'},
+    }
+    assert join_phase_logs({}) == {}
+    with pytest.raises(LineageError, match="already has"):
+        join_phase_logs({1: {TRAIN_LOG: "phase,iteration\n1,2\n"}})
+    with pytest.raises(LineageError, match="not a phase number"):
+        split_phase_logs({TRAIN_LOG: "phase,iteration\n0,2\n"})
+    with pytest.raises(LineageError, match="record 2"):
+        split_phase_logs({VAL_LOG: '{"phase": 1}\nnot json\n'})
+
+
 @pytest.mark.slow
-def test_export_carries_the_logs_of_every_training_phase(tmp_path: Path) -> None:
+def test_export_writes_one_log_of_each_kind_for_every_training_phase(tmp_path: Path) -> None:
     first = _checkpoint(tmp_path, "phase1", iteration=4)
-    (first.parent / "train_log.csv").write_text("iteration,loss\n2,1.0\n4,0.5\n6,0.4\n")
-    (first.parent / "val_log.jsonl").write_text('{"iteration": 4, "x": 1}\n{"iteration": 6, "x": 2}\n')
+    (first.parent / TRAIN_LOG).write_text("iteration,loss\n2,1.0\n4,0.5\n6,0.4\n")
+    (first.parent / VAL_LOG).write_text('{"iteration": 4, "x": 1}\n{"iteration": 6, "x": 2}\n')
     second = _checkpoint(tmp_path, "phase2", iteration=3, init=first)
-    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
+    (second.parent / TRAIN_LOG).write_text("iteration,loss\n3,0.3\n5,0.2\n")  # 5: past the exported checkpoint
     out = tmp_path / "models" / "fakebox"
+    out.mkdir(parents=True)
+    (out / "phase1_train_log.csv").write_text("iteration,loss\n9,9.0\n")  # a stale old-layout log is replaced
     export(second, out)
-    assert (out / "phase1_train_log.csv").read_text() == "iteration,loss\n2,1.0\n4,0.5\n"
-    assert (out / "phase1_val_log.jsonl").read_text() == '{"iteration": 4, "x": 1}\n'
-    assert (out / "train_log.csv").read_text() == "iteration,loss\n3,0.3\n"
+    assert (out / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,2,1.0\n1,4,0.5\n2,3,0.3\n"  # cut at 4 and 3
+    assert (out / VAL_LOG).read_text() == '{"phase": 1, "iteration": 4, "x": 1}\n'
+    assert sorted(f.name for f in out.glob("phase*")) == []
     phases = json.loads((out / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]
+    read_phases, logs = exported_history(out)
+    assert [(p["phase"], p["iterations"]) for p in read_phases] == [(1, 4), (2, 3)]
+    assert logs == {
+        1: {TRAIN_LOG: "iteration,loss\n2,1.0\n4,0.5\n", VAL_LOG: '{"iteration": 4, "x": 1}\n'},
+        2: {TRAIN_LOG: "iteration,loss\n3,0.3\n"},
+    }
+    single = tmp_path / "models" / "single"
+    export(first, single)  # one phase: the phase column too, and no phases list
+    assert (single / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,2,1.0\n1,4,0.5\n"
+    assert "phases" not in json.loads((single / CONFIG_FILE).read_text())
 
 
 @pytest.mark.slow
 def test_a_fine_tune_of_an_exported_model_carries_that_model_s_phases(tmp_path: Path) -> None:
     first = _checkpoint(tmp_path, "phase1", iteration=4)
-    (first.parent / "train_log.csv").write_text("iteration,loss\n4,0.5\n")
+    (first.parent / TRAIN_LOG).write_text("iteration,loss\n4,0.5\n")
     second = _checkpoint(tmp_path, "phase2", iteration=3, init=first)
-    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
-    (second.parent / "val_log.jsonl").write_text('{"iteration": 3, "x": 1}\n')
+    (second.parent / TRAIN_LOG).write_text("iteration,loss\n3,0.3\n")
+    (second.parent / VAL_LOG).write_text('{"iteration": 3, "x": 1}\n')
     model = tmp_path / "models" / "fakebox"
     export(second, model)
     third = _checkpoint(tmp_path, "phase3", iteration=5, init=model)
-    (third.parent / "train_log.csv").write_text("iteration,loss\n5,0.2\n")
+    (third.parent / TRAIN_LOG).write_text("iteration,loss\n5,0.2\n")
+    (third.parent / VAL_LOG).write_text('{"iteration": 5, "x": 2}\n')
     export(third, model)  # into the directory it started from: its history is read first
-    assert (model / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
-    assert (model / "phase2_train_log.csv").read_text() == "iteration,loss\n3,0.3\n"
-    assert (model / "phase2_val_log.jsonl").read_text() == '{"iteration": 3, "x": 1}\n'
-    assert (model / "train_log.csv").read_text() == "iteration,loss\n5,0.2\n"
-    phases = json.loads((model / CONFIG_FILE).read_text())["phases"]
+    assert (model / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,4,0.5\n2,3,0.3\n3,5,0.2\n"
+    assert (
+        model / VAL_LOG
+    ).read_text() == '{"phase": 2, "iteration": 3, "x": 1}\n{"phase": 3, "iteration": 5, "x": 2}\n'
+    phases, logs = exported_history(model)
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3), (3, 5)]
     assert phases[2]["train"]["init"] == str(model)
+    assert {k: sorted(v) for k, v in logs.items()} == {1: [TRAIN_LOG], 2: [TRAIN_LOG, VAL_LOG], 3: [TRAIN_LOG, VAL_LOG]}
+    assert logs[2][VAL_LOG] == '{"iteration": 3, "x": 1}\n'
+    assert json.loads((model / CONFIG_FILE).read_text())["phases"] == phases
     single = tmp_path / "models" / "single"
     export(first, single)
     fourth = _checkpoint(tmp_path, "phase4", iteration=2, init=single)
     export(fourth, tmp_path / "models" / "tuned")
     tuned = json.loads((tmp_path / "models" / "tuned" / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in tuned] == [(1, 4), (2, 2)]
-    assert (tmp_path / "models" / "tuned" / "phase1_train_log.csv").read_text() == "iteration,loss\n4,0.5\n"
+    assert (tmp_path / "models" / "tuned" / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,4,0.5\n"
     (single / CONFIG_FILE).unlink()
     with pytest.raises(ExportError, match=r"no config\.json"):
         export(fourth, tmp_path / "models" / "again")
 
 
 @pytest.mark.slow
+def test_a_fine_tune_of_an_old_layout_model_directory_reads_its_phase_files(tmp_path: Path) -> None:
+    first = _checkpoint(tmp_path, "phase1", iteration=4)
+    second = _checkpoint(tmp_path, "phase2", iteration=3, init=first)
+    model = tmp_path / "models" / "fakebox"
+    export(second, model)
+    for name in (TRAIN_LOG, VAL_LOG):
+        (model / name).unlink(missing_ok=True)
+    # the layout exported before one log of each kind: phase<k>_* for the earlier phases, the last one's as is
+    (model / "phase1_train_log.csv").write_bytes(b"iteration,loss\n2,0.7\r\n4,0.5\r\n")  # resumed elsewhere
+    (model / "phase1_val_log.jsonl").write_text('{"iteration": 4, "x": 1}\n')
+    (model / TRAIN_LOG).write_text("iteration,loss\n3,0.3\n")
+    assert [f.name for f in history_files(model)] == [
+        CONFIG_FILE,
+        TRAIN_LOG,
+        "phase1_train_log.csv",
+        "phase1_val_log.jsonl",
+    ]
+    phases, logs = exported_history(model)
+    assert [p["phase"] for p in phases] == [1, 2]
+    assert logs == {
+        1: {TRAIN_LOG: "iteration,loss\n2,0.7\r\n4,0.5\r\n", VAL_LOG: '{"iteration": 4, "x": 1}\n'},
+        2: {TRAIN_LOG: "iteration,loss\n3,0.3\n"},
+    }
+    third = _checkpoint(tmp_path, "phase3", iteration=5, init=model)
+    snapshot_history(model, third.parent)  # what `patchpose train --init models/fakebox` does on start
+    (third.parent / TRAIN_LOG).write_text("iteration,loss\n5,0.2\n")
+    export(third, model)  # in place: the new layout replaces the old files
+    assert (model / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,2,0.7\n1,4,0.5\n2,3,0.3\n3,5,0.2\n"
+    assert (model / VAL_LOG).read_text() == '{"phase": 1, "iteration": 4, "x": 1}\n'
+    assert list(model.glob("phase*")) == []
+    assert [p["phase"] for p in exported_history(model)[0]] == [1, 2, 3]
+    (model / CONFIG_FILE).write_text(json.dumps({**json.loads((model / CONFIG_FILE).read_text()), "phases": []}))
+    with pytest.raises(LineageError, match="name phase 3"):
+        exported_history(model)  # a log of a phase the config does not list
+
+
+@pytest.mark.slow
 def test_a_fine_tune_keeps_the_history_its_init_directory_had_when_it_started(tmp_path: Path) -> None:
     first = _checkpoint(tmp_path, "phase1", iteration=4)
-    (first.parent / "train_log.csv").write_bytes(b"iteration,loss\n2,0.7\r\n4,0.5\r\n")  # resumed elsewhere: CRLF
+    (first.parent / TRAIN_LOG).write_bytes(b"iteration,loss\n2,0.7\r\n4,0.5\r\n")  # resumed elsewhere: CRLF
     model = tmp_path / "models" / "fakebox"
     export(first, model)
     second = _checkpoint(tmp_path, "phase2", iteration=3, init=model)
     snapshot_history(model, second.parent)  # what `patchpose train --init models/fakebox` does on start
-    (second.parent / "train_log.csv").write_text("iteration,loss\n3,0.3\n")
+    (second.parent / TRAIN_LOG).write_text("iteration,loss\n3,0.3\n")
     other = _checkpoint(tmp_path, "other", iteration=9)
-    (other.parent / "train_log.csv").write_text("iteration,loss\n9,0.9\n")
+    (other.parent / TRAIN_LOG).write_text("iteration,loss\n9,0.9\n")
     export(other, model)  # the directory is replaced before the fine-tune is exported
     export(second, tmp_path / "models" / "tuned")
     tuned = tmp_path / "models" / "tuned"
     phases = json.loads((tuned / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 4), (2, 3)]
-    assert (tuned / "phase1_train_log.csv").read_bytes() == b"iteration,loss\n2,0.7\r\n4,0.5\r\n"  # verbatim
+    assert (tuned / TRAIN_LOG).read_bytes() == b"phase,iteration,loss\n1,2,0.7\n1,4,0.5\n2,3,0.3\n"
     # without the snapshot the directory as it is now is read: the replacement's history
     shutil.rmtree(second.parent / INIT_HISTORY_DIR)
     export(second, tuned)
     phases = json.loads((tuned / CONFIG_FILE).read_text())["phases"]
     assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 9), (2, 3)]
+    assert (tuned / TRAIN_LOG).read_text() == "phase,iteration,loss\n1,9,0.9\n2,3,0.3\n"
+
+
+@pytest.mark.parametrize("name", ["box", "duck", "can"])
+def test_a_bundled_model_holds_one_log_of_each_kind_with_every_phase(name: str) -> None:
+    model = MODELS / name
+    assert list(model.glob("phase*_*")) == []
+    assert is_joined(TRAIN_LOG, (model / TRAIN_LOG).read_text())
+    phases, logs = exported_history(model)
+    assert sorted(logs) == [p["phase"] for p in phases]
+    for phase in phases:  # each phase's rows end at the iteration of its checkpoint (the next phase's start)
+        rows = list(csv.DictReader(io.StringIO(logs[phase["phase"]][TRAIN_LOG])))
+        records = [json.loads(ln) for ln in logs[phase["phase"]][VAL_LOG].splitlines()]
+        assert int(rows[-1]["iteration"]) == records[-1]["iteration"] == phase["iterations"]
+        assert max(int(r["iteration"]) for r in rows) == phase["iterations"]
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import pytest
 from service.model import OnnxModel
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
 from training.export import export
-from training.lineage import INIT_HISTORY_DIR
+from training.lineage import INIT_HISTORY_DIR, exported_history
 from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main
 
 from .fake_bop import OBJ_ID, write_fake_bop
@@ -82,6 +82,16 @@ def test_init_starts_a_wider_network_from_a_trained_one(tmp_path: Path) -> None:
     snapshot = tmp_path / "tuned" / INIT_HISTORY_DIR
     assert (snapshot / "config.json").read_text() == (model_dir / "config.json").read_text()
     assert (snapshot / TRAIN_LOG).read_text() == (model_dir / TRAIN_LOG).read_text()
+    # exported, the fine-tune's one train log holds both phases' rows, oldest first
+    export(tmp_path / "tuned" / CHECKPOINT_FILE, tmp_path / "models" / "tuned")
+    phases, logs = exported_history(tmp_path / "models" / "tuned")
+    assert [(p["phase"], p["iterations"]) for p in phases] == [(1, 2), (2, 1)]
+    tuned = tmp_path / "models" / "tuned"
+    rows = list(csv.DictReader((tuned / TRAIN_LOG).open()))
+    assert [(r["phase"], r["iteration"]) for r in rows] == [("1", "2"), ("2", "1")]
+    records = [json.loads(ln) for ln in (tuned / VAL_LOG).read_text().splitlines()]
+    assert [(r["phase"], r["iteration"]) for r in records] == [(1, 2), (2, 1)]
+    assert logs[1][TRAIN_LOG] == (tmp_path / "narrow" / TRAIN_LOG).read_text()
 
 
 @pytest.mark.slow
