@@ -27,25 +27,27 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.corner_noise import median_error_by_rank
-from service.estimator import EstimatorConfig, PoseEstimator
 from service.model import MODEL_FILE, OnnxModel
+from service.pipeline.config import PAPER
+from service.pipeline.estimator import PoseEstimator
 from training.bop import BopDataset
-from training.evaluate import corner_match, gt_region_poses, model_points, symmetry_transforms
+from training.eval.run import gt_region_poses
+from training.eval.scoring import corner_match, model_points, symmetry_transforms
 from training.metrics import proj_2d_error
 
 QUANTILES = (25, 50, 75)
 
 PASSES = {
-    "single": EstimatorConfig(),
-    "rescaled": EstimatorConfig(rescale=True),
-    "rescaled, weighted": EstimatorConfig(rescale=True, weighted_pnp=True),
+    "single": PAPER,
+    "rescaled": replace(PAPER, rescale=True),
+    "rescaled, weighted": replace(PAPER, rescale=True, weighted_pnp=True),
 }
 """The estimator configurations measured, by label (each where the model carries what it needs)."""
 

@@ -33,7 +33,8 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from training.bop import BopDataset
-from training.evaluate import RESULTS_FILE, model_points
+from training.eval.results_csv import RESULTS_FILE
+from training.eval.scoring import model_points
 from training.metrics import adi_or_add, relative_depth_error
 from training.symmetry import object_symmetry
 

@@ -1,17 +1,18 @@
 """The pose stage's beyond-the-paper rules, measured on the occlusion suite (benchmark issue, "Beyond the paper").
 
-Each *variant* is the service's estimator with some run-time rules changed (no retraining):
+Each *variant* is the paper's single pass (:data:`service.pipeline.config.PAPER`) with some run-time rules changed
+(no retraining):
 
-* ``mean`` (the paper, the default), ``median``, ``trimmed``, ``geometric``, ``proximity``: the heatmap
-  aggregation rule (:data:`service.heatmaps.AGGREGATION_RULES`), each in the paper's single pass;
-* ``multi``: the pose from each corner's best local maxima (``EstimatorConfig.pose_rule = "multi"``);
+* ``mean`` (the paper), ``median``, ``trimmed``, ``geometric``, ``proximity``: the heatmap aggregation rule
+  (:data:`training.research.aggregation.AGGREGATIONS`);
+* ``multi``: the pose from each corner's best local maxima (:class:`training.research.hypotheses.MultiHypotheses`);
 * ``guided``: half the patches uniform, half where the first half found the object
-  (``EstimatorConfig.sampling = "guided"``);
-* ``rescale``: the calibrated rescaled pass (``EstimatorConfig.rescale``, :mod:`service.rescale`);
+  (:class:`training.research.sampling.GuidedSampler`);
+* ``rescale``: the calibrated rescaled pass (``PipelineConfig.rescale``, :mod:`service.pipeline.rescale`);
 * ``weighted``: the rescaled pass with the corners weighted by the model's calibrated corner noise
-  (``EstimatorConfig.weighted_pnp``, :mod:`service.corner_noise`), the service's default.
+  (``PipelineConfig.weighted_pnp``, :mod:`service.corner_noise`).
 
-Every variant runs :func:`training.evaluate.evaluate_models` on the same frames with the same per-frame seeds,
+Every variant runs :func:`training.eval.run.evaluate_models` on the same frames with the same per-frame seeds,
 on every given split of a suite object (``patchpose suite``: ``test_<kind>_<bin>``), with the ground-truth region
 by default (isolating the pose stage; ``--region detect`` puts detection in the loop). Writes into ``--out``:
 ``rules.json`` (per variant and split: the summary, per-bin breakdown and calibration), ``rules.md`` (2D < 5 px
@@ -33,44 +34,44 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from service.estimator import EstimatorConfig
+from service.pipeline.config import PAPER, PipelineConfig
 from training.bop import BopDataset, BopFormatError
-from training.evaluate import (
-    EvalConfig,
-    EvaluationError,
-    InstanceResult,
-    breakdown,
-    calibration,
-    evaluate_models,
-    load_models,
-    summarise,
-)
+from training.eval.calibration import calibration
+from training.eval.config import EvalConfig
+from training.eval.errors import EvaluationError
+from training.eval.estimators import load_models
+from training.eval.run import evaluate_models
+from training.eval.scoring import InstanceResult
+from training.eval.stats import breakdown, summarise
 from training.plots import plot_calibration
+from training.research.rules import ResearchRules
 from training.suite import KINDS, SUITE_BINS
 
 JSON_FILE = "rules.json"
 TABLE_FILE = "rules.md"
 CALIBRATION_FILE = "calibration_{variant}.png"
 
-VARIANTS: Mapping[str, Mapping[str, Any]] = {
-    "mean": {},
-    "median": {"aggregation": "median"},
-    "trimmed": {"aggregation": "trimmed"},
-    "geometric": {"aggregation": "geometric"},
-    "proximity": {"aggregation": "proximity"},
-    "multi": {"pose_rule": "multi"},
-    "guided": {"sampling": "guided"},
-    "rescale": {"rescale": True},
-    "weighted": {"rescale": True, "weighted_pnp": True},
+VARIANTS: Mapping[str, tuple[Mapping[str, Any], Mapping[str, Any]]] = {
+    "mean": ({}, {}),
+    "median": ({}, {"aggregation": "median"}),
+    "trimmed": ({}, {"aggregation": "trimmed"}),
+    "geometric": ({}, {"aggregation": "geometric"}),
+    "proximity": ({}, {"aggregation": "proximity"}),
+    "multi": ({}, {"pose_rule": "multi"}),
+    "guided": ({}, {"sampling": "guided"}),
+    "rescale": ({"rescale": True}, {}),
+    "weighted": ({"rescale": True, "weighted_pnp": True}, {}),
 }
-"""Variant name -> the :class:`EstimatorConfig` fields it changes (``mean``: the paper's single pass)."""
+"""Variant name -> the :class:`PipelineConfig` and :class:`ResearchRules` fields it changes (``mean``: the paper's
+single pass)."""
 
 
-def estimator_config(variant: str) -> EstimatorConfig:
-    """The estimator configuration of ``variant`` (a key of :data:`VARIANTS`)."""
+def variant_config(variant: str) -> tuple[PipelineConfig, ResearchRules]:
+    """The pipeline and the research rules of ``variant`` (a key of :data:`VARIANTS`)."""
     if variant not in VARIANTS:
         raise KeyError(f"unknown variant {variant!r}; known: {sorted(VARIANTS)}")
-    return replace(EstimatorConfig(), **VARIANTS[variant])
+    pipeline, rules = VARIANTS[variant]
+    return replace(PAPER, **pipeline), ResearchRules(**rules)
 
 
 def split_names(kinds: Sequence[str], bins: Sequence[str]) -> list[str]:
@@ -82,8 +83,9 @@ def run_variant(
     suite: Path, objects: Sequence[str], splits: Sequence[str], models_dir: Path, variant: str, base: EvalConfig
 ) -> dict[str, list[InstanceResult]]:
     """Instance results of ``variant`` per split, all objects pooled (each object on its own suite folder)."""
-    config = replace(base, estimator=estimator_config(variant))
-    models = load_models(models_dir, list(objects), config.estimator)
+    pipeline, rules = variant_config(variant)
+    config = replace(base, pipeline=pipeline, rules=rules)
+    models = load_models(models_dir, list(objects), pipeline, None, rules.components())
     out: dict[str, list[InstanceResult]] = {s: [] for s in splits}
     for model in models:
         for split in splits:
@@ -192,7 +194,7 @@ def main(argv: Sequence[str]) -> int:
         "num_patches": args.num_patches,
         "limit": args.limit,
         "seed": args.seed,
-        "variants": {v: dict(VARIANTS[v]) for v in args.variants},
+        "variants": {v: {"pipeline": dict(VARIANTS[v][0]), "research": dict(VARIANTS[v][1])} for v in args.variants},
         "command": shlex.join(["python", "bench/inference_rules.py", *argv]),
         "runs": runs,
     }

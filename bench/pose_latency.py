@@ -4,13 +4,10 @@
 
 Prints the median wall-clock time of repeated requests (the first one, a warm-up, excluded) and the
 server's own ``timings_ms`` of the last request, for a request with a ``region`` (the pose stage only)
-and one with detection in the loop; each for the paper's single pass (corners weighted alike, the best detection,
-no refinement) and for the service's default, the calibrated rescaled pass with the corners weighted by depth rank,
-the three best detections ranked by pose score and the silhouette refinement with two rounds of its rotation search
-and the mesh's parts of one colour (``PATCHPOSE_RESCALE``, ``PATCHPOSE_WEIGHTED_PNP`` for models that carry the
-calibrations, ``PATCHPOSE_DETECT_CANDIDATES``, ``PATCHPOSE_REFINE`` for models that ship their mesh), and the
-refinement on the outline alone in one round (``PATCHPOSE_REFINE_PARTS=false``,
-``PATCHPOSE_REFINE_ROTATION_ROUNDS=1``), with the ratios from the same run.
+and one with detection in the loop; each for the paper's single pass (``PATCHPOSE_PIPELINE=paper``), the service's
+default (the ``default`` preset of :mod:`service.pipeline.config`) and the default with the refinement on the outline
+alone in one round (``PATCHPOSE_REFINE_PARTS=false``, ``PATCHPOSE_REFINE_ROTATION_ROUNDS=1``), with the ratios from
+the same run.
 """
 
 from __future__ import annotations
@@ -52,9 +49,7 @@ def main() -> None:
     base = {"objects": args.object, "seed": "0"}
     medians: dict[tuple[str, str], float] = {}
     variants = {
-        "single": Settings(
-            models_dir=args.models, rescale=False, weighted_pnp=False, detect_candidates=1, refine=False
-        ),
+        "single": Settings(models_dir=args.models, pipeline="paper"),
         "outline": Settings(models_dir=args.models, refine_parts=False, refine_rotation_rounds=1),
         "default": Settings(models_dir=args.models),
     }

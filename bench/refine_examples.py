@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from service.ply import TriangleMesh, read_ply_mesh
 from service.silhouette import Window, coverage, projected_vertices
 from training.bop import BopDataset, Frame
-from training.evaluate import RESULTS_FILE
+from training.eval.results_csv import RESULTS_FILE
 
 CROP_PX = 160
 ZOOM = 2

@@ -1,7 +1,7 @@
 """The silhouette refinement (``service/refine.py``) replayed on the poses of ``patchpose eval`` runs, per setting.
 
 For every pose of ``RUN/results.csv`` matched to the first ground-truth instance of its object in its frame, the
-pose is refined on the frame's image as the estimator refines it (:func:`service.refine.refine_pose`: the
+pose is refined on the frame's image as the estimator refines it (:func:`service.refinement.pose.refine_pose`: the
 translation, with ``rotation`` then the rotation and the translation again), once per ``--set`` of
 ``RefineConfig`` overrides (``name=value,name=value``; ``default`` for none). Prints per run and setting the
 AD{D|I} < 10 % rate (ADI for symmetric objects) before and after, per visible fraction (unoccluded >= 0.99,
@@ -38,11 +38,14 @@ from numpy.typing import NDArray
 from service.geometry import rotation_angle_deg
 from service.parts import face_parts
 from service.ply import read_ply_mesh
-from service.refine import RefineConfig, TooSmallToRefineError, config_with, refine_pose
+from service.refinement.config import RefineConfig, TooSmallToRefineError
+from service.refinement.pose import refine_pose
 from service.silhouette import SilhouetteError
 from training.bop import BopDataset
-from training.evaluate import RESULTS_FILE, model_points, symmetry_transforms
+from training.eval.results_csv import RESULTS_FILE
+from training.eval.scoring import model_points, symmetry_transforms
 from training.metrics import adi_or_add, closest_symmetric_pose, proj_2d_error_sym
+from training.research.refine_settings import config_with
 from training.symmetry import object_symmetry
 
 ADD_THRESHOLD = 0.1
@@ -99,8 +102,8 @@ class Replay:
 
 
 def parse_setting(text: str) -> RefineConfig:
-    """``name=value,...`` (:func:`service.refine.config_with`) -> the default ``RefineConfig`` with those fields
-    replaced."""
+    """``name=value,...`` (:func:`training.research.refine_settings.config_with`) -> the default ``RefineConfig``
+    with those fields replaced."""
     return config_with(RefineConfig(), text)
 
 

@@ -6,7 +6,7 @@
     (:func:`service.sampling.mask_centres`, ``EvalConfig.sampling = "mask"``), at each of ``--mask-patches``.
     Both arms use the ground-truth region, so only where the patches lie differs.
 
-Each setting is one :func:`training.evaluate.evaluate_models` run over the frames of ``--split`` (all given
+Each setting is one :func:`training.eval.run.evaluate_models` run over the frames of ``--split`` (all given
 splits pooled), with the same per-frame seeds. ``--region gt`` (the default) also gives (a) the
 ground-truth region, isolating the pose stage and sparing the detection pass; ``--region detect`` runs
 (a) with detection in the loop, as ``patchpose eval`` does.
@@ -33,20 +33,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-from service.estimator import EstimatorConfig
+from service.pipeline.config import PAPER
 from training import metrics
 from training.bop import BopDataset
-from training.evaluate import (
-    EvalConfig,
-    EvalModel,
-    EvaluationError,
-    InstanceResult,
-    breakdown,
-    curves,
-    evaluate_models,
-    load_models,
-    summarise,
-)
+from training.eval.config import EvalConfig
+from training.eval.errors import EvaluationError
+from training.eval.estimators import EvalModel, load_models
+from training.eval.run import evaluate_models
+from training.eval.scoring import InstanceResult
+from training.eval.stats import breakdown, curves, summarise
 from training.plots import figure, save
 
 DEFAULT_PATCHES = (1, 16, 32, 64, 128, 512)
@@ -181,7 +176,7 @@ def main(argv: Sequence[str]) -> int:
         print("runtime_ablations: patch counts must be >= 1", file=sys.stderr)
         return 2
     try:
-        models = load_models(args.models, args.objects, EstimatorConfig())
+        models = load_models(args.models, args.objects, PAPER)
         datasets = [BopDataset(args.dataset, split) for split in args.split]
         base = EvalConfig(objects=tuple(args.objects), seed=args.seed, limit=args.limit, progress=args.progress)
         done: dict[tuple[int, str, bool], tuple[list[InstanceResult], float]] = {}

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from training.evaluate import HEADLINE_RATES, METRICS_FILE
+from training.eval.report import HEADLINE_RATES, METRICS_FILE
 from training.metrics import retained
 
 METRICS = HEADLINE_RATES

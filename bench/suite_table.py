@@ -27,7 +27,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from training import metrics
-from training.evaluate import HEADLINE_RATES, METRICS_FILE
+from training.eval.report import HEADLINE_RATES, METRICS_FILE
 from training.suite import KINDS, SUITE_BINS
 
 METRICS = HEADLINE_RATES

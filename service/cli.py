@@ -15,7 +15,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "train-baseline": ("training.baselines.train", "main", "train a holistic baseline (BB8 or CPM) of one object"),
     "export-baseline": ("training.baselines.export", "main", "export a baseline checkpoint to ONNX with metadata"),
     "calibrate": ("training.calibrate", "main", "measure a patch network's depth bias for rescaling (ONNX metadata)"),
-    "eval": ("training.evaluate", "main", "evaluate models on a BOP split (results.csv, metrics.json)"),
+    "eval": ("training.eval.cli", "main", "evaluate models on a BOP split (results.csv, metrics.json)"),
     "suite": ("training.suite", "main", "generate the versioned occlusion benchmark test suite (BOP)"),
     "plot-curves": ("training.plots", "main", "overlay the accuracy curves of several evaluations in one PNG"),
 }

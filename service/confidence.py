@@ -10,11 +10,7 @@ box, so that it means the same near and far:
 
 It is 1 for a perfectly rigid set of corners and ``1/e`` when the worst corner is off by ``CONSISTENCY_SCALE``
 of the box's projected diagonal. The pose score is its product with the heatmap agreement
-(:class:`service.estimator.PeakScore`). As a ranking of correct (2D < 5 px) above wrong poses (ROC AUC, v2 box
-and duck, ground-truth region): chosen on the occlusion suite's preview (237 poses) where the agreement alone
-scores 0.70, the consistency 0.82 and the product 0.83 (``CONSISTENCY_SCALE`` 0.02-0.1 all within 0.02);
-checked on held-out test renders (the first 50 of each unoccluded and 20-60 % occluded set, 199 poses):
-0.67 for the agreement alone, 0.75 for the product.
+(:class:`service.pipeline.propose.PeakScore`); it ranks poses, it is not a probability.
 """
 
 from __future__ import annotations

@@ -1,11 +1,8 @@
 """A network's corner noise by depth rank, and the pose refined with each corner weighted by it.
 
-The 8 corner peaks of a patch network are not equally good. Measured on 200 held-out renders of the bundled
-box (ground-truth region, rescaled pass, ``patchpose calibrate``), the median distance of a peak from the true
-projected corner is 9.0 px for the corner farthest from the camera and 3.4-3.7 px for the nearest ones: a far
-corner is hidden behind the object, and a patch can only infer it from the 3D shape it has learnt. PnP's
-least squares weighs all 8 alike, so the hidden corners pull the pose (docs/benchmark.md, "Corner weighting
-by depth rank").
+The 8 corner peaks of a patch network are not equally good: a corner far from the camera is hidden behind the
+object, and a patch can only infer it from the 3D shape it has learnt, so its peak lies further from the true
+projected corner than a near one's. PnP's least squares weighs all 8 alike, so the hidden corners pull the pose.
 
 The noise model (:class:`service.metadata.CornerNoise`, written by ``patchpose calibrate``) is the median
 error ``e_r`` of the corner at each *depth rank* ``r`` (0 = farthest from the camera, 7 = nearest), measured

@@ -7,11 +7,11 @@ is repeated in the service's settings.
 ``family`` says what the network computes (files written before the field existed are patch models):
 
 * ``"patch-heatmap"``: f(θ), one ``patch_size`` patch -> 8 heatmaps ``(8, H, W)`` relative to the patch
-  centre, ``heatmap_scale_px`` image px per cell (:mod:`service.estimator`);
+  centre, ``heatmap_scale_px`` image px per cell (:mod:`service.pipeline`);
 * ``"holistic-heatmap"`` (the CPM baseline): the whole region, resized to ``input_size`` px -> 8 heatmaps
   ``(8, H, W)`` tiling that input, ``heatmap_scale_px`` *input* px per cell, ``sigma_px`` in input px;
 * ``"holistic-corners"`` (the BB8 baseline): the resized region -> ``(16,)``, the 8 corners in normalised
-  region coordinates (:mod:`service.holistic`); it has no heatmap, so its heatmap fields hold the
+  region coordinates (``training.baselines.runtime``); it has no heatmap, so its heatmap fields hold the
   degenerate grid of one cell covering the input (``1 x 1``, ``heatmap_scale_px == input_size``) and
   ``sigma_px`` is not used.
 
@@ -20,7 +20,7 @@ every reader of ``patch_size`` sees the input it feeds) and ``region_size_px`` i
 image region that is resized to it.
 
 ``rescale`` (patch models, optional, written by ``patchpose calibrate``): the scale normalisation of
-:mod:`service.rescale`, the apparent distance the estimator re-presents the object at, the number of
+:mod:`service.pipeline.rescale`, the apparent distance the estimator re-presents the object at, the number of
 such passes and the network's relative ``|t|`` bias there, measured on held-out renders.
 
 ``corner_noise`` (patch models, optional, written by ``patchpose calibrate``): the median error of the corner
@@ -66,7 +66,7 @@ class CameraIntrinsics(BaseModel):
 
 
 class RescaleCalibration(BaseModel):
-    """How the estimator rescales a first pose's image for this network (:mod:`service.rescale`)."""
+    """How the estimator rescales a first pose's image for this network (:mod:`service.pipeline.rescale`)."""
 
     model_config = ConfigDict(frozen=True)
 

@@ -1,6 +1,6 @@
 """An object's parts of one colour: its triangles grouped by their vertex colours (beyond the paper).
 
-The silhouette refinement (:mod:`service.refine`) can score a pose by more than where the object ends: where
+The silhouette refinement (:mod:`service.refinement`) can score a pose by more than where the object ends: where
 its differently coloured parts meet inside the silhouette (the box's faces, the duck's belly, beak and spots,
 the can's label and lid) moves with the rotation much more than the outline does. The palette holds the mesh's
 most common vertex colours, each on at least ``min_share`` of the vertices and at least ``merge_distance`` (RGB,

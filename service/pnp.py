@@ -13,7 +13,7 @@ Every OpenCV success flag is checked and failures raise a subclass of :class:`Pn
 No lens distortion (the project's camera model is a pinhole ``K``). The input checks
 (:func:`checked_correspondences`) and the checks and refinement of a RANSAC output
 (:func:`refined_ransac_pose`) are shared with solvers of other correspondence sets
-(:mod:`service.hypotheses`). :func:`weighted_refinement` refines a pose by weighted least squares, for points
+(``training.research.hypotheses``). :func:`weighted_refinement` refines a pose by weighted least squares, for points
 whose noise differs (:mod:`service.corner_noise`).
 """
 

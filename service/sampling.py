@@ -1,14 +1,8 @@
-"""Patch centres: random in a region, on a mask or guided by a first pass, or a sliding window; always on the lattice.
+"""Patch centres on the heatmap lattice: random in a region, or a sliding window over a frame.
 
 Every centre returned here is a lattice point (a multiple of ``HeatmapGrid.scale_px``, via
 ``HeatmapGrid.snap``), so its heatmap translates by whole cells (see :mod:`service.grid`), and lies
 inside the image, so a patch's centre pixel is never padding.
-
-**Guided sampling** (the paper's future work and supplementary Fig. 2(a), sampling on the object
-without an oracle mask): a first pass of :func:`random_centres` is scored by :func:`patch_objectness`
-(how far each patch's heatmaps are from the uniform map a patch off the object is trained to
-predict), and :func:`guided_centres` draws the second pass near the first-pass patches with the most
-evidence.
 """
 
 from __future__ import annotations
@@ -23,19 +17,7 @@ class NoLatticePointError(ValueError):
     """The area to sample holds no lattice point."""
 
 
-class NoEvidenceError(ValueError):
-    """No first-pass patch has heatmaps above uniform: there is nothing to guide the sampling."""
-
-
-NO_EVIDENCE_OBJECTNESS = 1.0 + 1e-6
-"""Objectness at or below which a patch counts as predicting the uniform map (no evidence)."""
-
-DEFAULT_RADIUS_CELLS = 4
-"""Default radius of :func:`guided_centres` in lattice cells: 16 px, half the 32 px patch of the
-project's networks at their 4 px heatmap scale."""
-
-
-def _lattice_range(lo: float, hi: float, scale: int) -> NDArray[np.int64]:
+def lattice_range(lo: float, hi: float, scale: int) -> NDArray[np.int64]:
     """Lattice points ``k * scale`` with ``lo <= k * scale < hi``."""
     first = int(np.ceil(lo / scale))
     last = int(np.ceil(hi / scale)) - 1
@@ -61,35 +43,14 @@ def random_centres(
     x, y, w, h = box_xywh
     W, H = image_wh
     s = grid.scale_px
-    xs = _lattice_range(max(x, 0), min(x + w, W), s)
-    ys = _lattice_range(max(y, 0), min(y + h, H), s)
+    xs = lattice_range(max(x, 0), min(x + w, W), s)
+    ys = lattice_range(max(y, 0), min(y + h, H), s)
     if len(xs) == 0 or len(ys) == 0:
         raise ValueError(f"region {box_xywh} holds no {s}px lattice point inside the {W}x{H} image")
     total = len(xs) * len(ys)
     pick = rng.choice(total, size=num, replace=num > total)
     iy, ix = np.divmod(pick, len(xs))
     return grid.snap(np.stack([xs[ix], ys[iy]], axis=1))
-
-
-def mask_centres(mask: NDArray[np.bool_], num: int, grid: HeatmapGrid, rng: np.random.Generator) -> NDArray[np.int64]:
-    """``num`` random lattice centres ``(num, 2)`` ``(x, y)`` px on the true pixels of ``mask`` (H, W).
-
-    Centres are drawn uniformly among the lattice points ``(x, y)`` with ``mask[y, x]``, without
-    replacement while there are enough of them (with replacement otherwise). With the ground-truth
-    visible mask this is the oracle "sampling patches within the object mask" of the paper's
-    supplementary Fig. 2(a). Raises :class:`NoLatticePointError` when no lattice point lies on the mask.
-    """
-    if num <= 0:
-        raise ValueError(f"need a positive number of patches, got {num}")
-    m = np.asarray(mask, dtype=bool)
-    if m.ndim != 2:
-        raise ValueError(f"expected an (H, W) mask, got shape {m.shape}")
-    s = grid.scale_px
-    ys, xs = np.nonzero(m[::s, ::s])
-    if len(xs) == 0:
-        raise NoLatticePointError(f"the mask holds no {s}px lattice point")
-    pick = rng.choice(len(xs), size=num, replace=num > len(xs))
-    return np.stack([xs[pick] * s, ys[pick] * s], axis=1).astype(np.int64)
 
 
 def sliding_window_centres(image_wh: tuple[int, int], stride_px: int, grid: HeatmapGrid) -> NDArray[np.int64]:
@@ -111,116 +72,3 @@ def sliding_window_centres(image_wh: tuple[int, int], stride_px: int, grid: Heat
     ys = np.arange(start, H, stride_px, dtype=np.int64)
     gx, gy = np.meshgrid(xs, ys)
     return grid.snap(np.stack([gx.ravel(), gy.ravel()], axis=1))
-
-
-def patch_objectness(heatmaps: NDArray[np.floating]) -> NDArray[np.float64]:
-    """Per-patch evidence ``(N,)`` that the patch lies on the object, from its heatmaps ``(N, K, h, w)``.
-
-    Each channel is clipped at 0 (the network's output is linear and can be slightly negative) and
-    normalised to a distribution ``p_k`` over the ``h w`` cells; the score is
-
-        objectness = exp(mean_k KL(p_k || u)),    KL(p || u) = sum p log(p h w),
-
-    the geometric mean over the ``K`` corners of ``h w / exp(H(p_k))``: how many times fewer cells
-    than the uniform map ``u = 1 / (h w)`` each map effectively covers. It is 1 for uniform maps
-    (a patch off the object or on an occluder), ``h w / m`` for maps uniform on ``m`` cells, about
-    ``h w / (2 pi e sigma^2)`` for a Gaussian of ``sigma`` cells, at most ``h w``. A channel with no
-    positive value carries no evidence and counts as uniform (KL 0).
-
-    Why this and not ``max(p_k) h w``: both are scale-free (the output's unit, probability per cell
-    or scaled by ``h w``, does not matter), but the maximum is set by one cell, so it grows at first
-    order with noise on a uniform map and ranks a spurious one-cell spike of 100 ``u`` (2 % of the
-    mass) above a map with 10 % of its mass in a Gaussian; the divergence weighs every cell by its
-    mass and is second order in small noise around uniform (64 x 64 maps, white noise of std ``u``:
-    1.45 against 4.3 for the maximum). Raises ``ValueError`` on other shapes or non-finite values.
-    """
-    hm = np.asarray(heatmaps)
-    if hm.ndim != 4 or 0 in hm.shape[1:]:
-        raise ValueError(f"expected heatmaps of shape (N, K >= 1, h >= 1, w >= 1), got {hm.shape}")
-    if not np.isfinite(hm).all():
-        raise ValueError("heatmaps hold non-finite values")
-    cells = hm.shape[2] * hm.shape[3]
-    p = np.clip(hm.astype(np.float64), 0.0, None).reshape(*hm.shape[:2], cells)
-    mass = p.sum(axis=2, keepdims=True)
-    p = np.divide(p, mass, out=np.full_like(p, 1.0 / cells), where=mass > 0)
-    kl = (p * np.log(np.where(p > 0, p * cells, 1.0))).sum(axis=2)
-    return np.asarray(np.exp(kl.mean(axis=1)), dtype=np.float64)
-
-
-def guided_centres(
-    first_centres: NDArray[np.int64],
-    objectness: NDArray[np.floating],
-    box_xywh: tuple[int, int, int, int],
-    image_wh: tuple[int, int],
-    num: int,
-    grid: HeatmapGrid,
-    rng: np.random.Generator,
-    keep_fraction: float = 0.5,
-    radius_px: int | None = None,
-    min_objectness: float = NO_EVIDENCE_OBJECTNESS,
-) -> NDArray[np.int64]:
-    """``num`` second-pass lattice centres ``(num, 2)`` ``(x, y)`` px near the first-pass patches with evidence.
-
-    Args:
-        first_centres: ``(N1, 2)`` ``(x, y)`` px, the first pass's centres.
-        objectness: ``(N1,)`` their :func:`patch_objectness`.
-        box_xywh, image_wh: the region ``[x, x + w) x [y, y + h)`` and the ``W x H`` image, as in
-            :func:`random_centres`.
-        num: centres to draw (``> 0``).
-        keep_fraction: in ``(0, 1]``; the ``ceil(keep_fraction * N1)`` first-pass patches of highest
-            objectness (ties: the earlier one) are kept, less those at or below ``min_objectness``.
-        radius_px: ``>= 0``; candidates lie within this Chebyshev distance (a square of half-side
-            ``radius_px``) of a kept centre. ``None``: ``DEFAULT_RADIUS_CELLS * grid.scale_px``. Pass
-            half the patch size: a patch with Gaussian targets overlaps the object by at least a tenth
-            of its area (``training/patches.py``), so the object lies inside its own footprint, the
-            square of half-side ``P / 2`` around its centre.
-        min_objectness: the "no evidence" level (default: uniform up to rounding).
-
-    The candidates are the lattice points of ``box ∩ image`` within ``radius_px`` of a kept centre
-    that are not a first-pass centre (their heatmaps are known already); the union of the squares is
-    a mask estimate dilated by the radius. Centres are drawn uniformly among them, without
-    replacement while there are enough (with replacement otherwise). Raises :class:`NoEvidenceError`
-    when no first-pass patch is above ``min_objectness`` (the caller decides what to do then),
-    :class:`NoLatticePointError` when no candidate remains, ``ValueError`` on bad arguments.
-    """
-    if num <= 0:
-        raise ValueError(f"need a positive number of patches, got {num}")
-    if not 0.0 < keep_fraction <= 1.0:
-        raise ValueError(f"keep_fraction must lie in (0, 1], got {keep_fraction}")
-    c = np.asarray(first_centres)
-    obj = np.asarray(objectness, dtype=np.float64)
-    if c.ndim != 2 or c.shape[1] != 2 or len(c) == 0 or not np.issubdtype(c.dtype, np.integer):
-        raise ValueError(f"expected integer first-pass centres of shape (N1 >= 1, 2), got {c.shape} {c.dtype}")
-    if obj.shape != (len(c),):
-        raise ValueError(f"expected objectness of shape ({len(c)},), got {obj.shape}")
-    if not np.isfinite(obj).all():
-        raise ValueError("objectness holds non-finite values")
-    s = grid.scale_px
-    r = DEFAULT_RADIUS_CELLS * s if radius_px is None else radius_px
-    if r < 0:
-        raise ValueError(f"radius must be non-negative, got {r}px")
-    order = np.argsort(-obj, kind="stable")[: int(np.ceil(keep_fraction * len(c)))]
-    kept = c[order[obj[order] > min_objectness]].astype(np.int64)
-    if len(kept) == 0:
-        raise NoEvidenceError(f"no first-pass patch has objectness above {min_objectness}")
-    x, y, w, h = box_xywh
-    W, H = image_wh
-    xs = _lattice_range(max(x, 0), min(x + w, W), s)
-    ys = _lattice_range(max(y, 0), min(y + h, H), s)
-    if len(xs) == 0 or len(ys) == 0:
-        raise NoLatticePointError(f"region {box_xywh} holds no {s}px lattice point inside the {W}x{H} image")
-    near_x = np.abs(xs[None, :] - kept[:, :1]) <= r  # (kept, nx)
-    near_y = np.abs(ys[None, :] - kept[:, 1:]) <= r  # (kept, ny)
-    near = (near_y[:, :, None] & near_x[:, None, :]).any(axis=0)  # (ny, nx)
-    jx = (c[:, 0] - xs[0]) // s
-    jy = (c[:, 1] - ys[0]) // s
-    seen = ~(c % s).any(axis=1) & (jx >= 0) & (jx < len(xs)) & (jy >= 0) & (jy < len(ys))
-    near[jy[seen], jx[seen]] = False
-    iy, ix = np.nonzero(near)
-    if len(ix) == 0:
-        raise NoLatticePointError(
-            f"no {s}px lattice point of region {box_xywh} in the {W}x{H} image lies within {r}px of a kept "
-            "first-pass centre (first-pass centres excluded)"
-        )
-    pick = rng.choice(len(ix), size=num, replace=num > len(ix))
-    return grid.snap(np.stack([xs[ix[pick]], ys[iy[pick]]], axis=1))

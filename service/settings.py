@@ -1,7 +1,9 @@
 """The service's settings, read from ``PATCHPOSE_*`` environment variables (pydantic-settings).
 
-Only deployment knobs live here (where the models are, how to batch, what to accept); everything
-about a model is in its ONNX file's metadata.
+Deployment knobs (where the models are, how to batch, what to accept) and which pipeline preset to run
+(:data:`service.pipeline.config.PRESETS`); the pipeline fields default to ``None``, "the preset's", so that
+:mod:`service.pipeline.config` alone says what the service runs by default. Everything about a model is in
+its ONNX file's metadata.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.batching import BatchingConfig
 from service.decode import ImageLimits
-from service.heatmaps import UnknownAggregationError, get_aggregation
+from service.pipeline.config import Overrides, PipelineConfig, preset
 
 ENV_PREFIX = "PATCHPOSE_"
+PRESET = "the pipeline preset's"
 
 
 class Settings(BaseSettings):
@@ -38,71 +41,60 @@ class Settings(BaseSettings):
 
     max_image_bytes: int = Field(default=20 * 1024 * 1024, ge=1, description="largest encoded image, bytes")
     max_image_pixels: int = Field(default=4096 * 4096, ge=1, description="largest decoded image, pixels")
-
-    default_num_patches: int = Field(default=64, ge=1, description="patches sampled per region")
     max_num_patches: int = Field(default=1024, ge=1, description="largest num_patches a request may ask for")
-    default_max_instances: int = Field(default=1, ge=1, description="instances per object when not asked")
-    rescale: bool = Field(
-        default=True,
-        description="re-estimate each pose at the model's calibrated apparent distance (service.rescale), "
-        "for models that carry the calibration (patchpose calibrate); others run the single pass",
-    )
-    weighted_pnp: bool = Field(
-        default=True,
-        description="refine each pose with the corners weighted by the model's calibrated corner noise "
-        "(service.corner_noise), for models that carry it (patchpose calibrate); others weigh the corners alike",
-    )
-    refine: bool = Field(
-        default=True,
-        description="refine each pose's translation on the image's colours around the object's silhouette "
-        "(service.refine), for models that ship their mesh; others keep the patch network's translation",
-    )
-    refine_rotation: bool = Field(
-        default=True,
-        description="with refine: also refine the rotation about the camera's x and y axes on the silhouette "
-        "(service.refine.refine_rotation; ~5x the refinement's time), then the translation again",
-    )
-    refine_rotation_rounds: int = Field(
-        default=2,
-        ge=1,
-        description="with refine_rotation: rounds of the rotation search, each followed by the translation again "
-        "(each starts where the last stopped; service.refine.refine_pose)",
-    )
-    refine_parts: bool = Field(
-        default=True,
-        description="with refine: score the mesh's parts of one colour (service.parts: faces, spots, labels) as "
-        "regions of their own too, and refine the rotation about the viewing axis as well; meshes without vertex "
-        "colours are refined on their outline alone",
-    )
-    detect_candidates: int = Field(
-        default=3,
-        ge=1,
-        description="detections that each get a pose before the best max_instances by pose score are kept "
-        "(1: the paper, the best detection scores)",
-    )
-    aggregation: str = Field(
-        default="mean",
-        description="heatmap aggregation rule (service.heatmaps); a model's rescale and corner noise calibrations "
-        "must have been measured with it (patchpose calibrate --aggregation)",
-    )
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
 
-    @field_validator("aggregation")
+    pipeline: str = Field(default="default", description="pipeline preset: 'default' (the service's) or 'paper'")
+    default_num_patches: int | None = Field(default=None, ge=1, description=f"patches per region; None: {PRESET}")
+    default_max_instances: int | None = Field(
+        default=None, ge=1, description=f"instances per object when not asked; None: {PRESET}"
+    )
+    detect_candidates: int | None = Field(
+        default=None, ge=1, description=f"detections that each get a pose before the best are kept; None: {PRESET}"
+    )
+    rescale: bool | None = Field(default=None, description=f"the rescaled pass (calibrated models); None: {PRESET}")
+    weighted_pnp: bool | None = Field(
+        default=None, description=f"corners weighted by their calibrated noise (calibrated models); None: {PRESET}"
+    )
+    refine: bool | None = Field(
+        default=None, description=f"the silhouette refinement (models with a mesh); None: {PRESET}"
+    )
+    refine_rotation: bool | None = Field(default=None, description=f"the refinement's rotation search; None: {PRESET}")
+    refine_rotation_rounds: int | None = Field(
+        default=None, ge=1, description=f"rounds of the rotation search; None: {PRESET}"
+    )
+    refine_parts: bool | None = Field(
+        default=None, description=f"the refinement scores the mesh's parts of one colour; None: {PRESET}"
+    )
+
+    @field_validator("pipeline")
     @classmethod
-    def _known_rule(cls, v: str) -> str:
-        try:
-            get_aggregation(v)
-        except UnknownAggregationError as exc:
-            raise ValueError(exc.args[0]) from None
+    def _known_preset(cls, v: str) -> str:
+        preset(v)
         return v
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:
-        if self.default_num_patches > self.max_num_patches:
+        config = self.pipeline_config()
+        if config.num_patches > self.max_num_patches:
             raise ValueError("default_num_patches exceeds max_num_patches")
-        if self.default_max_instances > self.max_instances_limit:
+        if config.max_instances > self.max_instances_limit:
             raise ValueError("default_max_instances exceeds max_instances_limit")
         return self
+
+    def pipeline_config(self) -> PipelineConfig:
+        """The preset with the fields set here replacing its own."""
+        return Overrides(
+            num_patches=self.default_num_patches,
+            max_instances=self.default_max_instances,
+            detect_candidates=self.detect_candidates,
+            rescale=self.rescale,
+            weighted_pnp=self.weighted_pnp,
+            refine=self.refine,
+            refine_rotation=self.refine_rotation,
+            refine_rotation_rounds=self.refine_rotation_rounds,
+            refine_parts=self.refine_parts,
+        ).apply(preset(self.pipeline))
 
     def batching(self) -> BatchingConfig:
         return BatchingConfig(

@@ -3,8 +3,8 @@
 The mesh's triangles are projected with the pinhole camera ``K`` (OpenCV convention: pixel ``(u, v)`` has
 its centre at integer coordinates and covers ``[u - 0.5, u + 0.5)``), filled one by one at ``supersample`` times
 the resolution and averaged back (``cv2.INTER_AREA``), so that an edge through a pixel leaves it partly covered.
-One by one: a single ``cv2.fillPoly`` of many overlapping triangles leaves holes where they overlap (6 % of the
-box's silhouette at one pose), so its union is not the silhouette. ``cv2.fillConvexPoly`` fills every fine
+One by one: a single ``cv2.fillPoly`` of many overlapping triangles leaves holes where they overlap, so its
+union is not the silhouette. ``cv2.fillConvexPoly`` fills every fine
 pixel whose centre rounds into the triangle, edges included, which grows a shape by about half a fine pixel on
 each side: the silhouette is ``1 / (2 supersample)`` px too large all round (0.125 px at the default 4), instead
 of half a pixel without supersampling. :func:`coverage_and_parts` also draws which of the mesh's parts

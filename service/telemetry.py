@@ -3,7 +3,8 @@
 * ``patchpose_requests_total{endpoint, method, status}`` and
   ``patchpose_request_failures_total{endpoint, code}`` (every 4xx/5xx, by error code);
 * ``patchpose_request_duration_seconds{endpoint}``: latency histogram;
-* ``patchpose_stage_duration_seconds{stage}``: decode/detect/infer/accumulate/pnp per request;
+* ``patchpose_stage_duration_seconds{stage}``: per request, decode and each pipeline stage (detect, infer,
+  accumulate, pnp, refine);
 * ``patchpose_batch_patches{model}`` and ``patchpose_batch_requests{model}``: histograms of rows and
   of requests merged into each network call; ``patchpose_queue_patches{model}``: rows waiting now;
 * ``patchpose_models_ready``: 1 once every model is loaded and warmed up.
@@ -22,10 +23,11 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, gene
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.pipeline.timing import STAGES, Timings
+
 LATENCY_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096)
 REQUEST_BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64)
-STAGES = ("decode", "detect", "infer", "accumulate", "pnp")
 CONTENT_TYPE = CONTENT_TYPE_LATEST
 
 
@@ -84,10 +86,11 @@ class Metrics:
         """Report ``queued()`` as the queue depth of ``model`` at every scrape."""
         self.queue_patches.labels(model=model).set_function(queued)
 
-    def observe_stages(self, timings_ms: dict[str, float]) -> None:
+    def observe_stages(self, decode_ms: float, timings: Timings) -> None:
+        """Record one request's decoding and pipeline stage times (ms) in the stage histogram."""
+        self.stages.labels(stage="decode").observe(decode_ms / 1000.0)
         for stage in STAGES:
-            if f"{stage}_ms" in timings_ms:
-                self.stages.labels(stage=stage).observe(timings_ms[f"{stage}_ms"] / 1000.0)
+            self.stages.labels(stage=stage).observe(getattr(timings, f"{stage}_ms") / 1000.0)
 
     def exposition(self) -> bytes:
         """The registry in the Prometheus text format."""

@@ -1,6 +1,6 @@
 """``patchpose calibrate``: measure a patch network's corner noise and depth bias and store them in its ONNX file.
 
-The rescaled estimator (:mod:`service.rescale`) shows every object at ``distance_mm`` before its final
+The rescaled pass (:mod:`service.pipeline.rescale`) shows every object at ``distance_mm`` before its final
 pass; there the network's remaining error of ``|t_m2c|`` is, to first order, one relative bias. This
 command runs that estimator (with zero bias) on the ground-truth regions of held-out renders (a
 validation split, never the test split the model is reported on) and measures, in order:
@@ -19,11 +19,7 @@ Both are written into the model's ``metadata_props`` (the rest of the file is un
 numbers, with the single-pass and the unweighted estimators' for comparison, to ``rescale.json`` beside it.
 
 The default distance is the far end of the model's training range (``config.json``'s
-``train.distance_range_mm``): the bundled models overestimate ``|t|`` most at the near end (can, box and duck
-measured), and at the far end the pass mostly shrinks images (``INTER_AREA``) rather than enlarging them. The
-choice was swept for the bundled models (750-1100 mm, docs/benchmark.md "The calibration distance"): 990 mm, the
-far end for the box and the duck, was their best; for the can (trained to 1120 mm) 990 and 1100 mm are within
-the noise of each other.
+``train.distance_range_mm``): there the pass mostly shrinks images (``INTER_AREA``) rather than enlarging them.
 """
 
 from __future__ import annotations
@@ -39,15 +35,17 @@ from typing import Any
 import numpy as np
 
 from service.corner_noise import median_error_by_rank
-from service.estimator import EstimatorConfig, PoseEstimator
-from service.heatmaps import AGGREGATION_RULES
+from service.heatmaps import MEAN
 from service.metadata import CornerNoise, ModelMetadata, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
-from service.settings import Settings
+from service.pipeline.config import PAPER, PipelineConfig
+from service.pipeline.estimator import Components, PoseEstimator
 from training.bop import BopDataset
-from training.evaluate import corner_match, gt_region_poses, model_points, symmetry_transforms
+from training.eval.run import gt_region_poses
+from training.eval.scoring import corner_match, model_points, symmetry_transforms
 from training.export import CONFIG_FILE, write_metadata
 from training.metrics import relative_depth_error
+from training.research.aggregation import AGGREGATIONS, get_aggregation
 
 REPORT_FILE = "rescale.json"
 
@@ -163,10 +161,13 @@ def calibrate(
     )
     unbiased = with_calibration(model.meta, zero, None)
 
-    def errors(meta: ModelMetadata, config: EstimatorConfig) -> PoseErrors:
-        return pose_errors(PoseEstimator(meta, model.predict, config), dataset, num_patches, seed, limit, progress)
+    components = Components(aggregation=get_aggregation(aggregation))
 
-    single_pass = EstimatorConfig(aggregation=aggregation)
+    def errors(meta: ModelMetadata, config: PipelineConfig) -> PoseErrors:
+        estimator = PoseEstimator(meta, model.predict, config, components=components)
+        return pose_errors(estimator, dataset, num_patches, seed, limit, progress)
+
+    single_pass = PAPER
     single = errors(unbiased, single_pass)
     rescaled = errors(unbiased, replace(single_pass, rescale=True))
     if not rescaled.relative:
@@ -211,11 +212,11 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--num-patches", type=int, default=64)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--limit", type=int, default=None, help="at most N frames")
-    default = Settings.model_fields["aggregation"].default  # the service's rule, so that it finds its calibration
+    default = MEAN.name  # the service's rule, so that it finds its calibration
     p.add_argument(
         "--aggregation",
         default=default,
-        choices=sorted(AGGREGATION_RULES),
+        choices=sorted(AGGREGATIONS),
         help=f"heatmap aggregation rule to calibrate for (default: the service's, {default})",
     )
     p.add_argument("--no-progress", action="store_true")

@@ -73,7 +73,7 @@ def proj_2d_error(
 def relative_depth_error(t_est: ArrayLike, t_gt: ArrayLike) -> float:
     """``|t_est| / |t_gt| - 1``: the relative error of the object's distance from the camera (``t`` in mm).
 
-    The bias :mod:`service.rescale` calibrates (``service.rescale.debiased_translation`` divides
+    The bias :mod:`service.pipeline.rescale` calibrates (``service.zoom.debiased_translation`` divides
     ``t`` by one plus it).
     """
     return float(

@@ -34,7 +34,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from training.evaluate import CALIBRATION_PLOT_FILE, CURVES_FILE, METRICS_FILE, PLOT_FILES
+from training.eval.report import CALIBRATION_PLOT_FILE, CURVES_FILE, METRICS_FILE, PLOT_FILES
 
 PANEL_IN = (4.8, 3.6)
 """Size (width, height) of one panel in inches."""
@@ -42,7 +42,7 @@ DPI = 100
 ALL = "all"
 """Name of the subset of all instances, next to the occlusion bins."""
 CALIBRATION_RATES = {"proj_2d_5px": "2D < 5 px", "add_adi_10pct": "AD{D|I} < 10 %"}
-"""The rates of a calibration entry (``training.evaluate.calibration``) and their legend labels."""
+"""The rates of a calibration entry (``training.eval.calibration.calibration``) and their legend labels."""
 
 
 class PlotError(ValueError):

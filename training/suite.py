@@ -9,7 +9,7 @@ shapes and occluder objects are never seen in training:
 * ``objects``: 3D objects rendered in front of the object (the test pool's photo-textured primitives and
   the other demo objects), more of them behind it as clutter;
 
-* bins :data:`SUITE_BINS`, the occlusion bins of :data:`training.evaluate.OCCLUSION_BINS` up to 80 %:
+* bins :data:`SUITE_BINS`, the occlusion bins of :data:`training.eval.stats.OCCLUSION_BINS` up to 80 %:
   ``0`` (no occluder at all), ``0-20``, ``20-40``, ``40-60``, ``60-80``. The occluded fraction
   ``1 - visib_fract`` of every image lies inside its bin (:func:`occlusion_range`), so
   ``patchpose eval`` files a whole split under one bin of its breakdown.
@@ -45,7 +45,7 @@ import numpy as np
 
 from training import synth
 from training.demo_objects import DEMO_OBJECTS
-from training.evaluate import OCCLUSION_BINS, OcclusionBin
+from training.eval.stats import OCCLUSION_BINS, OcclusionBin
 from training.mesh import MeshError
 from training.scenes import LINEMOD_INTRINSICS
 

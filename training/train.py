@@ -11,11 +11,7 @@
 * Optimisation: Adam, least-squares loss on ``H * W``-scaled heatmaps, linear warm-up then cosine
   decay of the learning rate to ``min_lr_fraction * lr``.
 * Validation every ``--val-every`` iterations and at the end, on held-out renders (``--val-dataset``,
-  split ``--val-split``) through :class:`service.estimator.PoseEstimator` with a torch ``predict``:
-  the service's sampling, accumulation, peaks and PnP. By default the region is the ground-truth one
-  (``training.evaluate.gt_region``: fast enough to run during training); ``--val-detect`` puts the
-  detection in the loop as well. The 2D reprojection error is the minimum over the object's
-  symmetries (:meth:`training.symmetry.ObjectSymmetry.transforms`), AD{D|I} is ADI for symmetric objects.
+  split ``--val-split``) through the service's pipeline with a torch ``predict`` (:mod:`training.validation`).
 * Outputs in ``RUN_DIR``: ``ckpt.pt`` (:mod:`training.checkpoint`, written every ``--ckpt-every-s``
   seconds, at each validation and at the end; ``--resume`` continues from it), ``train_log.csv``
   (iteration, loss, lr, patches/s, elapsed), ``val_log.jsonl`` (one JSON line per validation).
@@ -42,13 +38,11 @@ import torch.distributed as dist
 from numpy.typing import NDArray
 from torch.nn.parallel import DistributedDataParallel
 
-from service.estimator import EstimatorConfig, PoseEstimator, Predict, Region
 from service.metadata import CameraIntrinsics, ModelMetadata
-from training import metrics
 from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.bop import BopDataset, ObjectInfo
 from training.checkpoint import CHECKPOINT_FILE, Checkpoint, load_checkpoint, load_init, save_checkpoint
-from training.evaluate import gt_region, model_points
+from training.eval.scoring import model_points
 from training.lineage import snapshot_history
 from training.loop import LOG_FIELDS as LOG_FIELDS  # the run files' names and the schedule, re-exported
 from training.loop import TRAIN_LOG as TRAIN_LOG
@@ -86,6 +80,7 @@ from training.patches import (
     load_background_photos,
 )
 from training.symmetry import ObjectSymmetry, object_symmetry
+from training.validation import ValFrame, load_val_frames, torch_predict, validate
 
 # --------------------------------------------------------------------------------------------------
 # distributed context
@@ -182,85 +177,6 @@ def camera_of(dataset: BopDataset) -> CameraIntrinsics:
 def distance_range_mm(dataset: BopDataset, obj_id: int) -> tuple[float, float]:
     z = [float(i.t_m2c[2]) for f in dataset.frames() for i in f.instances if i.obj_id == obj_id]
     return min(z), max(z)
-
-
-# --------------------------------------------------------------------------------------------------
-# validation through the service's estimator
-
-
-@dataclass(frozen=True)
-class ValFrame:
-    """One held-out image and the ground truth of the object in it."""
-
-    rgb: NDArray[np.uint8]
-    K: NDArray[np.float64]
-    R_m2c: NDArray[np.float64]
-    t_m2c: NDArray[np.float64]
-    region: Region
-    visib_fract: float
-
-
-def load_val_frames(dataset: BopDataset, obj_id: int, limit: int, region_size_px: int) -> list[ValFrame]:
-    """The first ``limit`` frames of the split showing ``obj_id`` (first instance of it)."""
-    out = []
-    for frame in dataset.frames():
-        inst = next((i for i in frame.instances if i.obj_id == obj_id), None)
-        if inst is None:
-            continue
-        out.append(
-            ValFrame(
-                dataset.rgb(frame), frame.K, inst.R_m2c, inst.t_m2c, gt_region(inst, region_size_px), inst.visib_fract
-            )
-        )
-        if len(out) >= limit:
-            break
-    return out
-
-
-def torch_predict(net: torch.nn.Module, device: torch.device) -> Predict:
-    """A :data:`service.estimator.Predict` running ``net`` (eval mode, no gradients)."""
-
-    def predict(patches: NDArray[np.float32]) -> NDArray[np.float32]:
-        with torch.no_grad():
-            out = net(torch.from_numpy(np.ascontiguousarray(patches)).to(device))
-        return out.cpu().numpy().astype(np.float32)
-
-    return predict
-
-
-def validate(
-    predict: Predict,
-    meta: ModelMetadata,
-    frames: Sequence[ValFrame],
-    pts: NDArray[np.float64],
-    symmetry: ObjectSymmetry,
-    detect: bool,
-    num_patches: int = 64,
-    seed: int = 0,
-) -> dict[str, Any]:
-    """2D-5px and AD{D|I}-10 % rates (fractions) and median errors over ``frames``; no pose is a failure."""
-    est = PoseEstimator(meta, predict, EstimatorConfig(num_patches=num_patches))
-    transforms = symmetry.transforms(num_continuous=72)
-    symmetric = symmetry.kind != "none"
-    proj, rel3d = [], []
-    for i, f in enumerate(frames):
-        poses, _ = est.estimate(f.rgb, K=f.K, region=None if detect else f.region, seed=seed + i)
-        if not poses:
-            proj.append(float("inf"))
-            rel3d.append(float("inf"))
-            continue
-        p = poses[0]
-        proj.append(metrics.proj_2d_error_sym(p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts, f.K, transforms))
-        rel3d.append(metrics.adi_or_add(symmetric, p.R_m2c, p.t_m2c, f.R_m2c, f.t_m2c, pts) / meta.diameter_mm)
-    finite = [e for e in proj if math.isfinite(e)]
-    return {
-        "n_images": len(frames),
-        "detection": "in the loop" if detect else "ground-truth region",
-        "proj_2d_5px": metrics.accuracy(proj, metrics.PROJ_2D_THRESHOLD_PX),
-        "add_adi_10pct": metrics.accuracy(rel3d, metrics.ADD_THRESHOLD_DIAMETER),
-        "median_proj_2d_px": float(np.median(finite)) if finite else None,
-        "pose_rate": len(finite) / max(len(frames), 1),
-    }
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,21 +1,23 @@
-"""What route handlers take from the app: its settings, metrics and model registry."""
+"""What route handlers take from the app: its settings, metrics, model registry and engine."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from fastapi import Request
 
+from service.engine import Engine
+from service.registry import ModelRegistry
 from service.settings import Settings
 from service.telemetry import Metrics
-
-if TYPE_CHECKING:
-    from service.app import ModelRegistry
 
 
 def registry_of(request: Request) -> ModelRegistry:
     registry: ModelRegistry = request.app.state.registry
     return registry
+
+
+def engine_of(request: Request) -> Engine:
+    engine: Engine = request.app.state.engine
+    return engine
 
 
 def settings_of(request: Request) -> Settings:

@@ -18,7 +18,10 @@ from fastapi import Request
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
+from service.engine import PoseQuery
 from service.errors import ImageTooLargeError, InvalidFieldError, UnsupportedImageTypeError
+from service.geometry import K_from_intrinsics
+from service.pipeline.types import Region
 from service.schemas import PoseJSONRequest, PoseOptions
 from service.settings import Settings
 
@@ -147,3 +150,28 @@ def invalid_options(exc: ValidationError) -> InvalidFieldError:
     problems = [{"field": ".".join(str(p) for p in e["loc"]), "message": e["msg"]} for e in exc.errors()]
     summary = "; ".join(f"{p['field'] or 'body'}: {p['message']}" for p in problems)
     return InvalidFieldError(f"invalid request: {summary}", problems=problems)
+
+
+def pose_query(options: PoseOptions, settings: Settings) -> PoseQuery:
+    """The engine's query of validated ``options``; 422 when ``num_patches`` or ``max_instances`` exceed the
+    configured limits."""
+    if options.num_patches is not None and options.num_patches > settings.max_num_patches:
+        raise InvalidFieldError(f"num_patches must be at most {settings.max_num_patches}", field="num_patches")
+    if options.max_instances is not None and options.max_instances > settings.max_instances_limit:
+        raise InvalidFieldError(f"max_instances must be at most {settings.max_instances_limit}", field="max_instances")
+    cam, reg = options.camera, options.region
+    return PoseQuery(
+        objects=options.objects,
+        K=None if cam is None else K_from_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy),
+        region=None if reg is None else Region(x=reg.x, y=reg.y, w=reg.w, h=reg.h),
+        num_patches=options.num_patches,
+        seed=options.seed,
+        max_instances=options.max_instances,
+    )
+
+
+def reject_pose_only(options: PoseOptions) -> None:
+    """422 when ``/detect`` gets an option that only ``/pose`` uses."""
+    given = [k for k in ("camera", "region", "num_patches", "seed") if getattr(options, k) is not None]
+    if given:
+        raise InvalidFieldError(f"/detect does not take {', '.join(given)} (only objects and max_instances)")

@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.estimator import EstimatorConfig, PoseEstimator
 from service.model import OnnxModel
+from service.pipeline.config import PAPER
+from service.pipeline.estimator import PoseEstimator
 from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
-from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
 from training.calibrate import pose_errors
 
 
@@ -34,7 +35,7 @@ def test_measure_and_the_table_on_the_fixture_network(tmp_path: Path, capsys: py
     bench = load_script("corner_errors")
     dataset = write_tiny_bop(tmp_path / "bop")
     model = OnnxModel.load(build_fixture_model(tmp_path / "models", obj_id=OBJ_ID))
-    est = PoseEstimator(model.meta, model.predict, EstimatorConfig())
+    est = PoseEstimator(model.meta, model.predict, PAPER)
     rows, failures = bench.measure(est, dataset, limit=None)
     depth = pose_errors(est, dataset, num_patches=64, seed=0, limit=None, progress=False)
     assert len(rows) == len(depth.relative) > 0  # one row per pose the estimator finds, the same poses

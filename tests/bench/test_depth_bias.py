@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from tests.bench.scripts import load_script
-from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
-from training.evaluate import RESULTS_FILE, ResultRow, write_results_csv
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
+from training.eval.results_csv import RESULTS_FILE, ResultRow, write_results_csv
 
 
 def test_errors_match_scaled_translations_and_the_plot_is_written(tmp_path: Path) -> None:

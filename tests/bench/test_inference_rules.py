@@ -9,12 +9,16 @@ from pathlib import Path
 
 import pytest
 
-from service.estimator import EstimatorConfig
+from service.pipeline.config import PAPER
 from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
 from tests.training.fake_bop import OBJ_ID, write_fake_bop
 from training.bop import BopDataset
-from training.evaluate import EvalConfig, evaluate_models, load_models, summarise
+from training.eval.config import EvalConfig
+from training.eval.estimators import load_models
+from training.eval.run import evaluate_models
+from training.eval.stats import summarise
+from training.research.rules import ResearchRules
 
 
 def fake_suite(root: Path) -> Path:
@@ -27,13 +31,14 @@ def fake_suite(root: Path) -> Path:
 
 def test_variants_change_only_their_fields() -> None:
     bench = load_script("inference_rules")
-    assert bench.estimator_config("mean") == EstimatorConfig()
-    assert bench.estimator_config("multi") == replace(EstimatorConfig(), pose_rule="multi")
-    assert bench.estimator_config("guided").sampling == "guided"
-    assert bench.estimator_config("median").aggregation == "median"
-    assert bench.estimator_config("proximity") == replace(EstimatorConfig(), aggregation="proximity")
+    assert bench.variant_config("mean") == (PAPER, ResearchRules())
+    assert bench.variant_config("multi") == (PAPER, ResearchRules(pose_rule="multi"))
+    assert bench.variant_config("guided")[1].sampling == "guided"
+    assert bench.variant_config("median")[1].aggregation == "median"
+    assert bench.variant_config("proximity") == (PAPER, ResearchRules(aggregation="proximity"))
+    assert bench.variant_config("weighted") == (replace(PAPER, rescale=True, weighted_pnp=True), ResearchRules())
     with pytest.raises(KeyError, match="unknown variant"):
-        bench.estimator_config("best")
+        bench.variant_config("best")
     assert bench.split_names(["shapes", "objects"], ["0", "40-60"]) == [
         "test_shapes_0",
         "test_shapes_40-60",
@@ -62,7 +67,7 @@ def test_smoke_run_pools_kinds_per_bin_and_matches_eval(tmp_path: Path) -> None:
     # the "mean" variant is exactly patchpose eval's default run on the same split
     config = EvalConfig(split="test_shapes_0", limit=2, gt_region=True, progress=False)
     direct = evaluate_models(
-        BopDataset(suite / "fixture", "test_shapes_0"), load_models(models, ["fixture"], EstimatorConfig()), config
+        BopDataset(suite / "fixture", "test_shapes_0"), load_models(models, ["fixture"], PAPER), config
     )
     got = dict(report["runs"]["mean"]["splits"]["test_shapes_0"])
     want = json.loads(json.dumps(summarise(direct.results)))

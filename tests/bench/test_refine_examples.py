@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 
 from tests.bench.scripts import load_script
-from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
-from training.evaluate import RESULTS_FILE, ResultRow, write_results_csv
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
+from training.eval.results_csv import RESULTS_FILE, ResultRow, write_results_csv
 
 
 def test_the_figure_has_a_tile_per_frame_and_a_row_per_pair(tmp_path: Path) -> None:

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from service.geometry import rotation_angle_deg
-from service.refine import RefineConfig, camera_axes_rotation
+from service.refinement.config import RefineConfig
+from service.refinement.rotation import camera_axes_rotation
 from tests.bench.scripts import load_script
-from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
-from training.evaluate import RESULTS_FILE, ResultRow, write_results_csv
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
+from training.eval.results_csv import RESULTS_FILE, ResultRow, write_results_csv
 
 
 def test_replayed_refinement_recovers_the_distance_of_the_unoccluded_frames(

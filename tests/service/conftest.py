@@ -12,7 +12,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from numpy.typing import NDArray
 
-from service.app import ModelRegistry, create_app
+from service.app import create_app
+from service.registry import ModelRegistry
 from service.settings import Settings
 from tests.onnx_fixture import MESH_FILE, build_fixture_model
 

@@ -108,7 +108,7 @@ def test_not_ready_while_models_load(models_dir: Path, monkeypatch: pytest.Monke
 @pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate", "baseline", "calibrated for another rule"])
 def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None:
     build_fixture_model(tmp_path, "ape")
-    settings = make_settings(tmp_path, aggregation="mean")
+    settings = make_settings(tmp_path)  # the service aggregates by the mean
     if problem == "corrupt":
         (tmp_path / "bad").mkdir()
         (tmp_path / "bad" / MODEL_FILE).write_bytes(b"garbage")
@@ -273,7 +273,7 @@ def test_the_silhouette_refinement_brings_the_bundled_samples_nearer_their_true_
 RESCALE = RescaleCalibration(distance_mm=900.0, passes=1, depth_bias=0.02, measured_on="x", n_images=4)
 NOISE = CornerNoise(median_error_px=(8.0, 7.0, 5.0, 5.0, 4.0, 4.0, 3.0, 3.0), measured_on="x", n_poses=4)
 CALIBRATIONS = {"rescale": ("rescale", RESCALE), "weighted_pnp": ("corner_noise", NOISE)}
-"""Setting (and ``EstimatorConfig`` field) -> the ``ModelMetadata`` field it needs and a calibration for it."""
+"""Setting (and ``PipelineConfig`` field) -> the ``ModelMetadata`` field it needs and a calibration for it."""
 
 
 @pytest.mark.parametrize("enabled", [True, False])

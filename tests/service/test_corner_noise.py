@@ -7,11 +7,12 @@ import pytest
 from numpy.typing import NDArray
 
 from service.corner_noise import corner_sigmas, depth_ranks, median_error_by_rank, noise_weighted_pose
-from service.estimator import EstimatorConfig, PoseEstimator
 from service.geometry import project, quat_wxyz_to_R, rotation_angle_deg, transform
 from service.metadata import CornerNoise, ModelMetadata
+from service.pipeline.config import PipelineConfig
+from service.pipeline.estimator import CalibrationMismatchError, PoseEstimator
 from service.pnp import PnPConfig, solve_pnp
-from tests.service.test_estimator import Oracle, centred_region, coordinate_image, linemod_meta
+from tests.service.pipeline.oracles import Oracle, centred_region, coordinate_image, linemod_meta
 from tests.service.test_pnp import CORNERS, K, random_poses
 
 
@@ -93,15 +94,15 @@ def test_the_estimator_weights_the_corners_only_when_asked_and_calibrated(pose: 
     oracle = FarCornerOracle(meta, R, t)
     errors = {}
     for weighted in (False, True):
-        est = PoseEstimator(meta, oracle, EstimatorConfig(weighted_pnp=weighted))
+        est = PoseEstimator(meta, oracle, PipelineConfig(weighted_pnp=weighted))
         poses, _ = est.estimate(coordinate_image(), region=centred_region(meta, R, t), num_patches=128, seed=0)
         errors[weighted] = float(np.linalg.norm(poses[0].t_m2c - t))
     assert errors[True] < errors[False]
 
-    on = EstimatorConfig(weighted_pnp=True)
+    on = PipelineConfig(weighted_pnp=True)
     assert on.for_model(meta).weighted_pnp
     assert not on.for_model(with_noise(meta, None)).weighted_pnp
-    assert not EstimatorConfig().for_model(meta).weighted_pnp
+    assert not PipelineConfig().for_model(meta).weighted_pnp
     with pytest.raises(ValueError, match="corner noise"):
         PoseEstimator(with_noise(meta, None), oracle, on)
 
@@ -109,7 +110,7 @@ def test_the_estimator_weights_the_corners_only_when_asked_and_calibrated(pose: 
 def test_an_exact_pose_stays_exact_with_weighted_corners(pose: tuple[NDArray, NDArray]) -> None:
     R, t = pose
     meta = with_noise(linemod_meta(), FAR_NOISY)
-    est = PoseEstimator(meta, Oracle(meta, R, t), EstimatorConfig(weighted_pnp=True))
+    est = PoseEstimator(meta, Oracle(meta, R, t), PipelineConfig(weighted_pnp=True))
     poses, _ = est.estimate(coordinate_image(), region=centred_region(meta, R, t), seed=0)
     assert rotation_angle_deg(poses[0].R_m2c, R) < 0.5
     assert np.linalg.norm(poses[0].t_m2c - t) < 0.005 * np.linalg.norm(t)
@@ -119,3 +120,12 @@ def test_an_exact_pose_stays_exact_with_weighted_corners(pose: tuple[NDArray, ND
 def test_corner_noise_needs_eight_positive_errors(errors: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match=r"median_error_px|positive"):
         CornerNoise(median_error_px=errors, measured_on="x", n_poses=1)
+
+
+def test_a_noise_model_measured_with_another_aggregation_is_refused(pose: tuple[NDArray, NDArray]) -> None:
+    R, t = pose
+    median = FAR_NOISY.model_copy(update={"aggregation": "median"})
+    meta = with_noise(linemod_meta(), median)
+    with pytest.raises(CalibrationMismatchError, match="corner noise calibration was measured with the 'median'"):
+        PoseEstimator(meta, Oracle(meta, R, t), PipelineConfig(weighted_pnp=True))
+    assert PoseEstimator(meta, Oracle(meta, R, t)).config.weighted_pnp is False  # not asked for: not checked

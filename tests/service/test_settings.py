@@ -1,7 +1,8 @@
-"""service.settings: PATCHPOSE_* environment variables, defaults, consistency."""
+"""service.settings: PATCHPOSE_* environment variables, defaults, consistency, the pipeline they configure."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,7 @@ from pydantic import ValidationError
 
 from service.batching import BatchingConfig
 from service.decode import ImageLimits
+from service.pipeline.config import DEFAULT, PAPER
 from service.settings import Settings
 
 
@@ -16,7 +18,8 @@ def test_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
     for key in ("PATCHPOSE_MODELS_DIR", "PATCHPOSE_PORT", "PATCHPOSE_HOST"):
         monkeypatch.delenv(key, raising=False)
     s = Settings()
-    assert (s.models_dir, s.host, s.port, s.default_num_patches) == (Path("models"), "127.0.0.1", 8000, 64)
+    assert (s.models_dir, s.host, s.port, s.default_num_patches) == (Path("models"), "127.0.0.1", 8000, None)
+    assert s.pipeline_config().num_patches == 64  # None: the preset's
 
 
 def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
@@ -34,39 +37,62 @@ def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 
 def test_detect_candidates_default_to_three_and_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("PATCHPOSE_DETECT_CANDIDATES", raising=False)
-    assert Settings().detect_candidates == 3
+    monkeypatch.delenv("PATCHPOSE_PIPELINE", raising=False)
+    assert Settings().detect_candidates is None
+    assert Settings().pipeline_config().detect_candidates == 3
     monkeypatch.setenv("PATCHPOSE_DETECT_CANDIDATES", "1")
     assert Settings().detect_candidates == 1
+    assert Settings().pipeline_config().detect_candidates == 1
     with pytest.raises(ValidationError):
         Settings(detect_candidates=0)
 
 
 def test_refinement_is_on_by_default_and_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PATCHPOSE_PIPELINE", raising=False)
     monkeypatch.delenv("PATCHPOSE_REFINE", raising=False)
-    assert Settings().refine is True
+    assert Settings().refine is None
+    assert Settings().pipeline_config().refine is True
     monkeypatch.setenv("PATCHPOSE_REFINE", "false")
     assert Settings().refine is False
+    assert Settings().pipeline_config().refine is False
     monkeypatch.delenv("PATCHPOSE_REFINE_ROTATION", raising=False)
-    assert Settings().refine_rotation is True
+    assert Settings().refine_rotation is None
+    assert Settings().pipeline_config().refine_config.rotation is True
     monkeypatch.setenv("PATCHPOSE_REFINE_ROTATION", "false")
     assert Settings().refine_rotation is False
+    assert Settings().pipeline_config().refine_config.rotation is False
     monkeypatch.delenv("PATCHPOSE_REFINE_ROTATION_ROUNDS", raising=False)
-    assert Settings().refine_rotation_rounds == 2
+    assert Settings().refine_rotation_rounds is None
+    assert Settings().pipeline_config().refine_config.rotation_rounds == 2
     monkeypatch.setenv("PATCHPOSE_REFINE_ROTATION_ROUNDS", "1")
     assert Settings().refine_rotation_rounds == 1
+    assert Settings().pipeline_config().refine_config.rotation_rounds == 1
     with pytest.raises(ValidationError):
         Settings(refine_rotation_rounds=0)
     monkeypatch.delenv("PATCHPOSE_REFINE_PARTS", raising=False)
-    assert Settings().refine_parts is True
+    assert Settings().refine_parts is None
+    assert Settings().pipeline_config().refine_config.parts is True
     monkeypatch.setenv("PATCHPOSE_REFINE_PARTS", "false")
     assert Settings().refine_parts is False
+    assert Settings().pipeline_config().refine_config.parts is False
 
 
-def test_aggregation_comes_from_the_environment_and_must_be_a_registered_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_pipeline_preset_comes_from_the_environment_and_must_be_known(monkeypatch: pytest.MonkeyPatch) -> None:
+    for key in [k for k in os.environ if k.startswith("PATCHPOSE_")]:
+        monkeypatch.delenv(key)
+    assert Settings().pipeline == "default"
+    assert Settings().pipeline_config() == DEFAULT
+    monkeypatch.setenv("PATCHPOSE_PIPELINE", "paper")
+    assert Settings().pipeline_config() == PAPER
+    with pytest.raises(ValidationError, match="unknown pipeline preset 'mode'"):
+        Settings(pipeline="mode")
+
+
+def test_the_aggregation_is_no_setting(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The service runs the mean (service.heatmaps.MEAN); other rules are research's, never served."""
+    assert "aggregation" not in Settings.model_fields
     monkeypatch.setenv("PATCHPOSE_AGGREGATION", "median")
-    assert Settings().aggregation == "median"
-    with pytest.raises(ValidationError, match="unknown aggregation rule 'mode'"):
-        Settings(aggregation="mode")
+    assert not hasattr(Settings(), "aggregation")
 
 
 def test_image_limits() -> None:
@@ -79,6 +105,9 @@ def test_image_limits() -> None:
         {"port": 70000},
         {"max_batch_size": 0},
         {"default_num_patches": 100, "max_num_patches": 50},
+        {"default_max_instances": 20, "max_instances_limit": 16},
+        {"default_num_patches": 0},
+        {"detect_candidates": 0},
         {"intra_op_threads": 0},
     ],
 )

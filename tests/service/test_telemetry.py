@@ -6,6 +6,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.testclient import TestClient
 
+from service.pipeline.timing import STAGES, Timings
 from service.telemetry import Metrics, MetricsMiddleware
 
 
@@ -27,9 +28,15 @@ def test_batch_observer_queue_gauge_and_stages() -> None:
     assert value(m, "patchpose_queue_patches", model="ape") == 5
     depth[0] = 0.0
     assert value(m, "patchpose_queue_patches", model="ape") == 0
-    m.observe_stages({"decode_ms": 2.0, "infer_ms": 10.0, "total_ms": 20.0})
-    assert value(m, "patchpose_stage_duration_seconds_sum", stage="infer") == 0.01
     assert value(m, "patchpose_stage_duration_seconds_count", stage="pnp") is None
+    m.observe_stages(2.0, Timings(infer_ms=10.0, refine_ms=5.0))
+    assert value(m, "patchpose_stage_duration_seconds_sum", stage="infer") == 0.01
+    assert value(m, "patchpose_stage_duration_seconds_sum", stage="decode") == 0.002
+    assert value(m, "patchpose_stage_duration_seconds_sum", stage="refine") == 0.005  # a recorded stage too
+    for stage in ("decode", *STAGES):  # every stage once per request, the ones that did not run at 0
+        assert value(m, "patchpose_stage_duration_seconds_count", stage=stage) == 1
+    assert value(m, "patchpose_stage_duration_seconds_sum", stage="pnp") == 0.0
+    assert value(m, "patchpose_stage_duration_seconds_count", stage="total") is None  # the whole call is no stage
     assert b"patchpose_batch_patches_bucket" in m.exposition()
 
 

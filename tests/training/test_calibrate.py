@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.estimator import CalibrationMismatchError, EstimatorConfig, PoseEstimator
 from service.model import MODEL_FILE, OnnxModel
+from service.pipeline.config import PipelineConfig
+from service.pipeline.estimator import CalibrationMismatchError, Components, PoseEstimator
 from tests.onnx_fixture import build_fixture_model
-from tests.training.test_evaluate import OBJ_ID, write_tiny_bop
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
 from training.calibrate import REPORT_FILE, main, pose_errors
-from training.evaluate import load_models
+from training.eval.estimators import load_models
+from training.research.aggregation import get_aggregation
 
 FAR_MM = 900.0
 
@@ -30,7 +32,7 @@ def test_calibrate_stores_the_corner_noise_and_the_median_bias_that_makes_the_es
 ) -> None:
     dataset = write_tiny_bop(tmp_path / "bop")
     assert OnnxModel.load(model_dir / MODEL_FILE).meta.rescale is None
-    assert not load_models(model_dir.parent, [], EstimatorConfig(rescale=True))[0].rescaled  # nothing to rescale by
+    assert not load_models(model_dir.parent, [], PipelineConfig(rescale=True))[0].rescaled  # nothing to rescale by
 
     argv = ["--model", str(model_dir), "--dataset", str(dataset.root), "--split", "test", "--num-patches", "16"]
     assert main([*argv, "--no-progress"]) == 0
@@ -48,19 +50,19 @@ def test_calibrate_stores_the_corner_noise_and_the_median_bias_that_makes_the_es
     noise = model.meta.corner_noise
     assert noise is not None
     assert report["corner_noise"] == noise.model_dump(mode="json")
-    unweighted = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True))
+    unweighted = PoseEstimator(model.meta, model.predict, PipelineConfig(rescale=True))
     measured = pose_errors(unweighted, dataset, num_patches=16, seed=0, limit=None, progress=False)
     assert noise.n_poses == len(measured.corner_px) > 0
     pairs = list(zip(measured.corner_px, measured.ranks, strict=True))
     by_rank = [np.median([e[list(r).index(k)] for e, r in pairs]) for k in range(8)]
     np.testing.assert_allclose(noise.median_error_px, by_rank, rtol=1e-6)
 
-    est = PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=True, weighted_pnp=True))
+    est = PoseEstimator(model.meta, model.predict, PipelineConfig(rescale=True, weighted_pnp=True))
     after = pose_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
     assert abs(cal.depth_bias) > 0.01  # the template network is biased when shown the box at 900 mm ...
     assert abs(float(np.median(after.relative))) < 1e-9  # ... and calibrated, it is not (on the same split)
-    assert load_models(model_dir.parent, [], EstimatorConfig(rescale=True))[0].rescaled
-    assert not load_models(model_dir.parent, [], EstimatorConfig(rescale=False))[0].rescaled
+    assert load_models(model_dir.parent, [], PipelineConfig(rescale=True))[0].rescaled
+    assert not load_models(model_dir.parent, [], PipelineConfig(rescale=False))[0].rescaled
 
 
 def test_calibrate_without_a_distance_or_a_model_is_an_error(
@@ -85,11 +87,12 @@ def test_calibrate_for_another_aggregation_rule_records_it_and_other_rules_refus
     assert model.meta.rescale is not None
     assert model.meta.corner_noise is not None
     assert model.meta.rescale.aggregation == model.meta.corner_noise.aggregation == "proximity"
-    for config in (EstimatorConfig(rescale=True), EstimatorConfig(weighted_pnp=True)):  # the mean's
+    for config in (PipelineConfig(rescale=True), PipelineConfig(weighted_pnp=True)):  # the mean's
         with pytest.raises(CalibrationMismatchError, match="'proximity' aggregation, not 'mean'"):
             PoseEstimator(model.meta, model.predict, config)
-    PoseEstimator(model.meta, model.predict, EstimatorConfig(rescale=False, weighted_pnp=False))  # uncalibrated: fine
-    calibrated = EstimatorConfig(aggregation="proximity", rescale=True, weighted_pnp=True)
-    est = PoseEstimator(model.meta, model.predict, calibrated)
+    PoseEstimator(model.meta, model.predict, PipelineConfig(rescale=False, weighted_pnp=False))  # uncalibrated: fine
+    calibrated = PipelineConfig(rescale=True, weighted_pnp=True)
+    proximity = Components(aggregation=get_aggregation("proximity"))
+    est = PoseEstimator(model.meta, model.predict, calibrated, components=proximity)
     after = pose_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
     assert abs(float(np.median(after.relative))) < 1e-9  # unbiased under the rule it was calibrated for

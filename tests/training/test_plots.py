@@ -11,20 +11,14 @@ import pytest
 
 from service.cli import main as cli_main
 from tests.onnx_fixture import build_fixture_model
-from tests.training.test_calibration import KNOWN as KNOWN_POSED
-from tests.training.test_calibration import instance
-from tests.training.test_evaluate import write_tiny_bop
-from training.evaluate import (
-    CALIBRATION_PLOT_FILE,
-    CURVES_FILE,
-    METRICS_FILE,
-    PLOT_FILES,
-    InstanceResult,
-    calibration,
-    curves,
-    curves_by_occlusion,
-)
-from training.evaluate import main as eval_main
+from tests.training.eval.test_calibration import KNOWN as KNOWN_POSED
+from tests.training.eval.test_calibration import instance
+from tests.training.eval.tiny_bop import write_tiny_bop
+from training.eval.calibration import calibration
+from training.eval.cli import main as eval_main
+from training.eval.report import CALIBRATION_PLOT_FILE, CURVES_FILE, METRICS_FILE, PLOT_FILES
+from training.eval.scoring import InstanceResult
+from training.eval.stats import curves, curves_by_occlusion
 from training.plots import (
     DPI,
     PANEL_IN,

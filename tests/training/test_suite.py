@@ -11,7 +11,7 @@ import pytest
 
 from service.cli import main as cli_main
 from training.bop import BopDataset
-from training.evaluate import OCCLUSION_BINS
+from training.eval.stats import OCCLUSION_BINS
 from training.suite import (
     KINDS,
     MANIFEST_FILE,

@@ -11,7 +11,7 @@ import pytest
 
 from service.geometry import bbox_corners, project, rotation_angle_deg
 from service.grid import Canvas, HeatmapGrid
-from service.heatmaps import aggregate, find_peaks
+from service.heatmaps import MEAN, find_peaks
 from service.pnp import solve_pnp
 from service.sampling import random_centres
 from tests.training.fake_bop import OBJ_ID, SIZE_MM, write_fake_bop
@@ -40,7 +40,7 @@ def test_targets_aggregated_by_the_runtime_recover_the_pose(tmp_path: Path, sigm
         corners_2d = project(corners_3d, frame.K, inst.R_m2c, inst.t_m2c)
         hm = patch_targets(centres, corners_2d, on_object, GRID, sigma_px)
         canvas = Canvas.covering(centres, GRID)
-        peaks = find_peaks(aggregate("mean", hm, canvas.placement(centres, GRID), canvas.shape), canvas)
+        peaks = find_peaks(MEAN(hm, canvas.placement(centres, GRID), canvas.shape), canvas)
         np.testing.assert_allclose(peaks.xy, corners_2d, atol=0.05)
         pose = solve_pnp(corners_3d, peaks.xy, frame.K, seed=k)
         assert rotation_angle_deg(pose.R_m2c, inst.R_m2c) < 0.1

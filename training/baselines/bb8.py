@@ -2,7 +2,7 @@
 
 A VGG-like stack (3x3 convolution + ReLU + 2x2 max-pooling per width of ``conv_channels``), one hidden
 fully connected layer and a linear output of 16 numbers: the corners ``(u0, v0, u1, v1, ...)`` in
-normalised region coordinates (``service.holistic``: ``[-1, 1]`` at the region's borders, corners may
+normalised region coordinates (``training.baselines.runtime``: ``[-1, 1]`` at the region's borders, corners may
 lie outside). Trained by least squares on those coordinates (:func:`corner_loss`). The last layer
 starts at zero so an untrained network predicts every corner at the region centre.
 """

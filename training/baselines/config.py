@@ -1,7 +1,7 @@
 """HolisticConfig: architecture, input and target geometry of the two holistic baselines, with named presets.
 
 * ``bb8`` (BB8, Rad and Lepetit 2017): the region -> a VGG-like stack -> FC -> the 8 projected corners in
-  normalised region coordinates (``service.holistic``), least squares on the coordinates;
+  normalised region coordinates (``training.baselines.runtime``), least squares on the coordinates;
 * ``cpm`` (Convolutional Pose Machines, Wei et al. 2016): the region -> a fully convolutional net of
   ``stages`` stages, each predicting the 8 corner heatmaps at ``input_size / heatmap_stride`` cells and
   supervised (intermediate supervision), later stages seeing the image features and the previous maps.

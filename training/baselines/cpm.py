@@ -8,7 +8,7 @@ later stage from the features and the previous stage's maps. A stage is 3x3 conv
 
 Targets (:func:`heatmap_targets`) are the patch network's Gaussians (:func:`training.targets.gaussian_heatmaps`,
 unit mass over the plane, truncated at the map's border, *probability per cell*) of std ``sigma_px`` input
-px at the corners' cells (``service.holistic.cells_from_normalised``); a corner outside the region leaves
+px at the corners' cells (``training.baselines.runtime.cells_from_normalised``); a corner outside the region leaves
 only the mass inside (none, far outside). The output is in probability per cell, as the patch network's;
 training compares maps scaled to CPM's unit peak (:func:`peak_scale`: the raw linear output is the map
 times ``2 pi sigma_cells^2``) by least squares.
@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from service.grid import HeatmapGrid
-from service.holistic import cells_from_normalised
 from training.baselines.config import HolisticConfig
+from training.baselines.runtime import cells_from_normalised
 from training.targets import gaussian_heatmaps
 
 DILATIONS = (1, 2, 4)

@@ -5,10 +5,10 @@ canonical projected corners of :mod:`training.symmetry`) with a crop margin wide
 sampled region. :func:`sample_regions` draws a batch:
 
 * one region per sample, from a random training image: the square of side ``side_px`` (the model's
-  ``region_size_px``) centred on the visible box's centre (``x + w / 2``, as ``training.evaluate.gt_region``),
+  ``region_size_px``) centred on the visible box's centre (``x + w / 2``, as ``training.eval.scoring.gt_region``),
   shifted by up to ``shift_fraction * side_px`` along each axis (the detector is imperfect);
 * a random rotation-scale about that centre (:func:`training.augment.random_affines`), applied to the
-  image by :func:`service.holistic.cut_region` (the runtime's cut) and to the corners by
+  image by :func:`training.baselines.runtime.cut_region` (the runtime's cut) and to the corners by
   :func:`training.augment.warp_offsets`, so targets stay exact;
 * HSV jitter and noise (:func:`training.augment.hsv_jitter`), normalised with ``service.patches.normalise``.
 
@@ -28,12 +28,12 @@ import torch
 from numpy.typing import NDArray
 from torch.utils.data import IterableDataset
 
-from service.holistic import cut_region, normalised_from_image
 from service.patches import normalise
 from training.augment import AugmentConfig, hsv_jitter, random_affines, warp_offsets
 from training.baselines.bb8 import corner_targets
 from training.baselines.config import HolisticConfig
 from training.baselines.cpm import heatmap_targets, peak_scale
+from training.baselines.runtime import cut_region, normalised_from_image
 from training.bop import BopDataset
 from training.patches import IMAGENET_MEAN, IMAGENET_STD, FramePool, worker_rng
 from training.symmetry import ObjectSymmetry

@@ -13,8 +13,8 @@
 * Optimisation: Adam, the kind's least-squares loss, the patch network's schedule
   (:class:`training.loop.TrainConfig`, :func:`training.loop.lr_at`: warm-up then cosine decay) and loop
   (:func:`training.loop.run_loop`: logging, checkpoint cadence, validation).
-* Validation every ``--val-every`` iterations and at the end: :func:`training.evaluate.evaluate_models` (the
-  ``patchpose eval`` code) with a :class:`service.holistic.HolisticEstimator` on a torch ``predict`` and the
+* Validation every ``--val-every`` iterations and at the end: :func:`training.eval.run.evaluate_models` (the
+  ``patchpose eval`` code) with a :class:`training.baselines.runtime.HolisticEstimator` on a torch ``predict`` and the
   ground-truth region, on the first ``--val-images`` images of ``--val-split``.
 * Outputs in ``RUN_DIR``: ``ckpt.pt`` (:mod:`training.baselines.checkpoint`, written every ``--ckpt-every-s``
   seconds, at each validation and at the end; ``--resume`` continues it), ``train_log.csv`` (the patch
@@ -37,7 +37,6 @@ from typing import Any
 
 import torch
 
-from service.holistic import HolisticEstimator
 from service.metadata import CameraIntrinsics, ModelMetadata
 from training.augment import NO_AUGMENTATION, AugmentConfig
 from training.baselines.checkpoint import (
@@ -48,9 +47,12 @@ from training.baselines.checkpoint import (
 )
 from training.baselines.config import PRESETS, HolisticConfig, preset
 from training.baselines.data import RegionBatches, RegionPool, RegionSamplingConfig
+from training.baselines.runtime import HolisticEstimator
 from training.bop import BopDataset, ObjectInfo
 from training.checkpoint import CHECKPOINT_FILE
-from training.evaluate import EvalConfig, EvalModel, evaluate_models
+from training.eval.config import EvalConfig
+from training.eval.estimators import EvalModel
+from training.eval.run import evaluate_models
 from training.loop import (
     Batch,
     TrainConfig,

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from service.holistic import image_from_normalised, normalised_from_image
 from training.baselines.bb8 import BB8Net, corner_targets
 from training.baselines.config import PRESETS, HolisticConfig, preset
 from training.baselines.data import RegionSamplingConfig, sample_regions
+from training.baselines.runtime import image_from_normalised, normalised_from_image
 
 from .conftest import fit_losses, region_pool
 

@@ -8,10 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from service.holistic import heatmap_peaks, image_from_normalised, normalised_from_cells, normalised_from_image
 from training.baselines.config import preset
 from training.baselines.cpm import CPMNet, heatmap_targets
 from training.baselines.data import RegionSamplingConfig, sample_regions
+from training.baselines.runtime import (
+    heatmap_peaks,
+    image_from_normalised,
+    normalised_from_cells,
+    normalised_from_image,
+)
 
 from .conftest import fit_losses, region_pool
 

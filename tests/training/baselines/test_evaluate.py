@@ -8,24 +8,21 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from service.estimator import EstimatorConfig, PoseEstimator
 from service.geometry import project
-from service.holistic import HolisticEstimator, normalised_from_image, region_centre
+from service.pipeline.config import PipelineConfig
+from service.pipeline.estimator import PoseEstimator
 from tests.onnx_fixture import build_fixture_model
 from training.baselines.config import preset
 from training.baselines.export import export_baseline
+from training.baselines.runtime import HolisticEstimator, normalised_from_image, region_centre
 from training.baselines.train import baseline_metadata
 from training.bop import BopDataset
-from training.evaluate import (
-    DetectedBy,
-    EvalConfig,
-    EvalModel,
-    EvaluationError,
-    evaluate_models,
-    gt_region,
-    load_models,
-    main,
-)
+from training.eval.cli import main
+from training.eval.config import EvalConfig
+from training.eval.errors import EvaluationError
+from training.eval.estimators import DetectedBy, EvalModel, load_models
+from training.eval.run import evaluate_models
+from training.eval.scoring import gt_region
 
 from ..fake_bop import OBJ_ID
 from .test_export import CAMERA, baseline_checkpoint
@@ -66,19 +63,19 @@ def test_load_models_builds_holistic_estimators_with_a_patch_detector(fake_bop: 
     patches = tmp_path / "models"
     build_fixture_model(patches, "patchbox", obj_id=OBJ_ID)
 
-    (alone,) = load_models(baselines, [], EstimatorConfig())
+    (alone,) = load_models(baselines, [], PipelineConfig())
     assert isinstance(alone.estimator, HolisticEstimator)
     assert alone.estimator.detector is None
     assert alone.refined is False
-    (refining,) = load_models(baselines, [], EstimatorConfig(refine=True))  # the exported mesh is read: refined
+    (refining,) = load_models(baselines, [], PipelineConfig(refine=True))  # the exported mesh is read: refined
     assert refining.meta.mesh_file is not None
     assert refining.refined is True
     assert isinstance(refining.estimator, HolisticEstimator)
     assert refining.estimator.config.refine is True
-    (m,) = load_models(baselines, ["fake_cpm"], EstimatorConfig(), detector_models_dir=patches)
+    (m,) = load_models(baselines, ["fake_cpm"], PipelineConfig(), detector_models_dir=patches)
     assert isinstance(m.estimator, HolisticEstimator)
     assert m.estimator.detector is not None
-    (patch,) = load_models(patches, [], EstimatorConfig())
+    (patch,) = load_models(patches, [], PipelineConfig())
     assert isinstance(patch.estimator, PoseEstimator)
 
     ds = BopDataset(fake_bop, "test")
@@ -88,7 +85,7 @@ def test_load_models_builds_holistic_estimators_with_a_patch_detector(fake_bop: 
     assert ev.metrics["objects"]["fake_cpm"]["summary"]["n_instances"] == 3
 
     with pytest.raises(EvaluationError, match="exactly one patch network"):
-        load_models(baselines, [], EstimatorConfig(), detector_models_dir=baselines)
+        load_models(baselines, [], PipelineConfig(), detector_models_dir=baselines)
 
 
 def test_a_patch_network_with_detector_models_poses_in_that_detectors_regions(fake_bop: Path, tmp_path: Path) -> None:
@@ -96,9 +93,9 @@ def test_a_patch_network_with_detector_models_poses_in_that_detectors_regions(fa
     regions of the other directory's patch network, exactly as if it had been given them."""
     build_fixture_model(tmp_path / "candidates", "candidate", obj_id=OBJ_ID)
     build_fixture_model(tmp_path / "detectors", "detector", obj_id=OBJ_ID)
-    (m,) = load_models(tmp_path / "candidates", [], EstimatorConfig(), detector_models_dir=tmp_path / "detectors")
+    (m,) = load_models(tmp_path / "candidates", [], PipelineConfig(), detector_models_dir=tmp_path / "detectors")
     assert isinstance(m.estimator, DetectedBy)
-    (det,) = load_models(tmp_path / "detectors", [], EstimatorConfig())
+    (det,) = load_models(tmp_path / "detectors", [], PipelineConfig())
     assert isinstance(det.estimator, PoseEstimator)
 
     ds = BopDataset(fake_bop, "test")

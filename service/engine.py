@@ -1,0 +1,201 @@
+"""The engine between the HTTP routes and the estimators: per request, decode, fan out over objects, gather.
+
+Routes parse a request into encoded image bytes and a :class:`PoseQuery` and shape what the engine returns;
+the engine (as vLLM's split of entrypoints and engine) decodes the image off the event loop, picks the models
+(:class:`service.registry.ModelRegistry`), checks the region against the image, runs every model's estimator
+concurrently in worker threads (their patches meet in each model's batcher), pairs each pose with the
+intrinsics it was estimated with (the request's ``K``, else the model's training camera), sorts the poses best
+score first and sums the stage timings over the models.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+import anyio
+import numpy as np
+from numpy.typing import NDArray
+
+from service.decode import ImageLimits, decode_image
+from service.errors import InvalidFieldError
+from service.geometry import project
+from service.overlay import BoxDrawing, draw_boxes, encode_png, palette_colour
+from service.pipeline.timing import Timings, recording
+from service.pipeline.types import Detection, PoseResult, Region
+from service.registry import ModelRegistry, ServedModel
+from service.telemetry import Metrics
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class PoseQuery:
+    """What a ``/pose`` request asks, parsed: ``None`` leaves each to the model's configuration.
+
+    ``objects`` model names (all when ``None``); ``K`` (3, 3) the camera's intrinsics, px; ``region`` skips
+    detection; ``num_patches`` per region; ``seed`` of the patch sampling and RANSAC; ``max_instances`` per object.
+    """
+
+    objects: list[str] | None = None
+    K: NDArray[np.float64] | None = None
+    region: Region | None = None
+    num_patches: int | None = None
+    seed: int | None = None
+    max_instances: int | None = None
+
+
+@dataclass(frozen=True)
+class Found:
+    """A pose of one served model with the intrinsics ``K`` (3, 3) it was estimated with."""
+
+    name: str
+    pose: PoseResult
+    K: NDArray[np.float64]
+    corners_3d: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Answer:
+    """A request's result: the decoded image, what was found (poses best first, or detections), the stage times
+    summed over the models, the decoding's and the whole call's wall time (ms)."""
+
+    image_rgb: NDArray[np.uint8]
+    poses: list[Found]
+    detections: list[tuple[str, Detection]]
+    timings: Timings
+    decode_ms: float
+    total_ms: float
+    objects: list[str]
+
+    @property
+    def image_wh(self) -> tuple[int, int]:
+        return self.image_rgb.shape[1], self.image_rgb.shape[0]
+
+
+class Engine:
+    """Schedules requests over the models of ``registry``; ``limits`` bound the images it decodes."""
+
+    def __init__(self, registry: ModelRegistry, limits: ImageLimits, metrics: Metrics) -> None:
+        self.registry = registry
+        self.limits = limits
+        self.metrics = metrics
+
+    def require_ready(self) -> None:
+        """:class:`service.errors.NotReadyError` (503) unless every model is loaded and warm."""
+        self.registry.require_ready()
+
+    async def pose(self, data: bytes, query: PoseQuery) -> Answer:
+        """The poses of the objects ``query`` asks for in the encoded image ``data``.
+
+        Raises the registry's errors (503 not ready, 404 unknown object), the decoder's (4xx), and
+        :class:`service.errors.InvalidFieldError` for a region that does not overlap the image by a heatmap cell.
+        """
+        selected = self.registry.select(query.objects)
+        t0 = time.perf_counter()
+        image, decode_ms = await self._decode(data)
+        height, width = image.shape[:2]
+        if query.region is not None:
+            check_region(query.region, width, height, max(m.model.meta.heatmap_scale_px for m in selected))
+
+        def run(served: ServedModel) -> tuple[list[PoseResult], Timings]:
+            q = query
+            return served.estimator.estimate(image, q.K, q.region, q.num_patches, q.seed, q.max_instances)
+
+        outputs = await fan_out(selected, run)
+        timings, found = Timings(), []
+        for served, (poses, t) in zip(selected, outputs, strict=True):
+            timings.add(t)
+            K = served.model.meta.camera.K() if query.K is None else query.K
+            found += [Found(served.name, p, K, served.model.meta.corners_3d()) for p in poses]
+        found.sort(key=lambda f: -f.pose.score)
+        return self._answer(image, found, [], timings, decode_ms, t0, selected)
+
+    async def detect(self, data: bytes, objects: list[str] | None, max_instances: int | None) -> Answer:
+        """The regions where each of ``objects`` (all when ``None``) is found in ``data``, best score first."""
+        selected = self.registry.select(objects)
+        t0 = time.perf_counter()
+        image, decode_ms = await self._decode(data)
+
+        def run(served: ServedModel) -> tuple[list[Detection], Timings]:
+            with recording() as t:
+                return served.estimator.detect(image, max_instances), t
+
+        outputs = await fan_out(selected, run)
+        timings, detections = Timings(), []
+        for served, (found, t) in zip(selected, outputs, strict=True):
+            timings.add(t)
+            detections += [(served.name, d) for d in found]
+        detections.sort(key=lambda nd: -nd[1].score)
+        return self._answer(image, [], detections, timings, decode_ms, t0, selected)
+
+    async def overlay_png(self, answer: Answer) -> bytes:
+        """A PNG of the answer's image with each pose's 3D box drawn (off the event loop)."""
+        return await anyio.to_thread.run_sync(overlay_png, answer)
+
+    async def _decode(self, data: bytes) -> tuple[NDArray[np.uint8], float]:
+        t0 = time.perf_counter()
+        image = await anyio.to_thread.run_sync(decode_image, data, self.limits)
+        return image, (time.perf_counter() - t0) * 1e3
+
+    def _answer(
+        self,
+        image: NDArray[np.uint8],
+        poses: list[Found],
+        detections: list[tuple[str, Detection]],
+        timings: Timings,
+        decode_ms: float,
+        t0: float,
+        selected: list[ServedModel],
+    ) -> Answer:
+        self.metrics.observe_stages(decode_ms, timings)
+        total_ms = (time.perf_counter() - t0) * 1e3
+        return Answer(image, poses, detections, timings, decode_ms, total_ms, [m.name for m in selected])
+
+
+def check_region(region: Region, width: int, height: int, cell_px: int) -> None:
+    """:class:`InvalidFieldError` unless ``region`` overlaps the ``width x height`` image by ``cell_px`` in x and y."""
+    overlap_x = min(region.x + region.w, width) - max(region.x, 0)
+    overlap_y = min(region.y + region.h, height) - max(region.y, 0)
+    if overlap_x < cell_px or overlap_y < cell_px:
+        box = {"x": region.x, "y": region.y, "w": region.w, "h": region.h}
+        raise InvalidFieldError(
+            f"region {box} must overlap the {width}x{height} image by at least {cell_px} px", field="region"
+        )
+
+
+async def fan_out(selected: list[ServedModel], run: Callable[[ServedModel], T]) -> list[T]:
+    """``run(model)`` for every model, concurrently in worker threads; results in the order of ``selected``."""
+    if len(selected) == 1:
+        return [await anyio.to_thread.run_sync(run, selected[0])]
+    results: dict[int, T] = {}
+
+    async def one(i: int, served: ServedModel) -> None:
+        results[i] = await anyio.to_thread.run_sync(run, served)
+
+    try:
+        async with anyio.create_task_group() as tg:
+            for i, served in enumerate(selected):
+                tg.start_soon(one, i, served)
+    except ExceptionGroup as group:  # answer with the first failure, as a single model would
+        raise group.exceptions[0] from group
+    return [results[i] for i in range(len(selected))]
+
+
+def overlay_png(answer: Answer) -> bytes:
+    """PNG of the answer's image with each pose's 3D box (model corners projected with its pose and ``K``).
+
+    Each object's colour is fixed by its index among the answer's objects. A box reaching behind the camera is
+    not drawn.
+    """
+    boxes = []
+    for f in answer.poses:
+        try:
+            corners = project(f.corners_3d, f.K, f.pose.R_m2c, f.pose.t_m2c)
+        except ValueError:
+            continue
+        label = f"{f.name} {f.pose.score:.2f}"
+        boxes.append(BoxDrawing(corners, label, palette_colour(answer.objects.index(f.name))))
+    return encode_png(draw_boxes(answer.image_rgb, boxes))

@@ -1,0 +1,128 @@
+"""PoseEstimator: the pipeline of one model, detect -> propose -> rescale -> refine, in :meth:`PoseEstimator.estimate`.
+
+* detect (:mod:`.detect`), unless a region is given: the ``max(detect_candidates, max_instances)`` best
+  detections;
+* propose (:mod:`.propose`): per region, patches -> heatmaps -> aggregation -> corner peaks -> PnP; with
+  detection the ``max_instances`` poses of highest pose score are kept, best first;
+* rescale (:mod:`.rescale`, ``PipelineConfig.rescale``): each pose again at the calibrated apparent distance;
+* refine (:mod:`.refine`, ``PipelineConfig.refine``): each pose on the image's colours around its silhouette.
+
+One ``numpy`` generator seeded by the call's ``seed`` drives every random draw (patch centres, RANSAC seeds) in
+that order, so a seed gives the same poses on one machine. Each stage records its time (:mod:`.timing`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.heatmaps import MEAN, Aggregation
+from service.metadata import ModelMetadata
+from service.pipeline.config import PAPER, PipelineConfig
+from service.pipeline.detect import Detector
+from service.pipeline.propose import GlobalMaxima, PatchSampler, PoseRuleFactory, Proposer, UniformSampler
+from service.pipeline.refine import refiner_for
+from service.pipeline.rescale import Rescaler
+from service.pipeline.timing import Timings, recording
+from service.pipeline.types import Detection, PoseResult, Predict, Region, check_image, request_K
+from service.ply import TriangleMesh
+from service.refinement.score import DistanceField, signed_distance
+
+
+class CalibrationMismatchError(ValueError):
+    """A model's rescale or corner noise calibration was measured with another aggregation rule than the one run."""
+
+
+@dataclass(frozen=True)
+class Components:
+    """The pipeline's swappable parts. The service runs these defaults; ``training.research`` holds the others."""
+
+    aggregation: Aggregation = MEAN
+    sampler: PatchSampler = field(default_factory=UniformSampler)
+    pose_rule: PoseRuleFactory = GlobalMaxima
+    distance_field: DistanceField = signed_distance
+
+
+class PoseEstimator:
+    """The pipeline of one object's network: ``meta`` describes it, ``predict`` runs it; ``mesh``, the object's,
+    is needed by ``config.refine``. ``ValueError`` for a configuration the model cannot run (a missing
+    calibration or mesh, a detection stride off the heatmap lattice), :class:`CalibrationMismatchError` for a
+    calibration measured with another aggregation rule."""
+
+    def __init__(
+        self,
+        meta: ModelMetadata,
+        predict: Predict,
+        config: PipelineConfig = PAPER,
+        mesh: TriangleMesh | None = None,
+        components: Components = Components(),
+    ) -> None:
+        self.meta = meta
+        self.predict = predict
+        self.config = config
+        if config.rescale and meta.rescale is None:
+            raise ValueError(f"model {meta.name!r} carries no rescale calibration (run patchpose calibrate)")
+        if config.weighted_pnp and meta.corner_noise is None:
+            raise ValueError(f"model {meta.name!r} carries no corner noise calibration (run patchpose calibrate)")
+        rescale = meta.rescale if config.rescale else None
+        noise = meta.corner_noise if config.weighted_pnp else None
+        for what, cal in (("rescale", rescale), ("corner noise", noise)):
+            if cal is not None and cal.aggregation != components.aggregation.name:
+                raise CalibrationMismatchError(
+                    f"model {meta.name!r}'s {what} calibration was measured with the {cal.aggregation!r} "
+                    f"aggregation, not {components.aggregation.name!r}: calibrate it for that rule "
+                    f"(patchpose calibrate --aggregation {components.aggregation.name})"
+                )
+        self.detector = Detector(meta, predict, config)
+        rule = components.pose_rule(meta.corners_3d(), config.pnp, noise)
+        self.proposer = Proposer(meta, predict, components.aggregation, components.sampler, rule)
+        self.rescaler = None if rescale is None else Rescaler(rescale, self.proposer)
+        self.refiner = refiner_for(meta.name, config.refine, config.refine_config, mesh, components.distance_field)
+        self.grid = self.proposer.grid
+        self._K = meta.camera.K()
+
+    def detect(self, image_rgb: NDArray[np.uint8], max_instances: int | None = None) -> list[Detection]:
+        """Detections in ``image_rgb`` (H, W, 3) uint8, best first, at most ``max_instances`` (default: the
+        configured number)."""
+        return self.detector(image_rgb, self.config.max_instances if max_instances is None else max_instances)
+
+    def estimate(
+        self,
+        image_rgb: NDArray[np.uint8],
+        K: NDArray[np.float64] | None = None,
+        region: Region | None = None,
+        num_patches: int | None = None,
+        seed: int | None = None,
+        max_instances: int | None = None,
+        sampler: PatchSampler | None = None,
+    ) -> tuple[list[PoseResult], Timings]:
+        """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (3, 3) (default: the model's camera),
+        best first, and the time each stage took.
+
+        Detection picks the regions unless ``region`` is given; ``seed`` makes patch sampling and RANSAC
+        reproducible; ``num_patches`` and ``max_instances`` override the configured ones. Regions whose PnP fails
+        are dropped, so the list may be empty. ``sampler`` replaces the configured patch sampler for the first
+        pass (an evaluation seam, e.g. an oracle's centres; it needs ``region``, ``ValueError`` otherwise).
+        """
+        check_image(image_rgb)
+        if sampler is not None and region is None:
+            raise ValueError("a first-pass sampler needs the region it samples in")
+        K = request_K(K, self._K)
+        n = self.config.num_patches if num_patches is None else num_patches
+        wanted = self.config.max_instances if max_instances is None else max_instances
+        with recording() as timings:
+            rng = np.random.default_rng(seed)
+            if region is not None:
+                regions = [region]
+            else:
+                regions = [d.region for d in self.detect(image_rgb, max(wanted, self.config.detect_candidates))]
+            poses = [p for r in regions if (p := self.proposer(image_rgb, K, r, n, rng, sampler)) is not None]
+            if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
+                poses = sorted(poses, key=lambda p: -p.score)[:wanted]
+            if self.rescaler is not None:
+                poses = [self.rescaler(image_rgb, K, p, n, rng) for p in poses]
+            if self.refiner is not None:
+                poses = [self.refiner(p, image_rgb, K) for p in poses]
+        return poses, timings
