@@ -151,8 +151,23 @@ def _block_mode(fine: NDArray[np.uint8], s: int) -> NDArray[np.int64]:
     rows, cols = fine.shape[0] // s, fine.shape[1] // s
     if s == 1:
         return fine.astype(np.int64)
+    if s == 2:
+        return _mode_of_four(fine)
     n_values = int(fine.max(initial=0)) + 1
     blocks = fine.reshape(rows, s, cols, s).transpose(0, 2, 1, 3).reshape(rows * cols, s * s)
     index = np.arange(rows * cols, dtype=np.int64)[:, None] * n_values + blocks
     counts = np.bincount(index.reshape(-1), minlength=rows * cols * n_values).reshape(rows * cols, n_values)
     return np.argmax(counts, axis=1).reshape(rows, cols).astype(np.int64)
+
+
+def _mode_of_four(fine: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """:func:`_block_mode` of ``2 x 2`` blocks by comparisons: each of a block's four values counted among them."""
+    quarters = [fine[i::2, j::2] for i in (0, 1) for j in (0, 1)]
+    best = quarters[0]
+    best_count = sum((q == best).astype(np.int8) for q in quarters)
+    for candidate in quarters[1:]:
+        count = sum((q == candidate).astype(np.int8) for q in quarters)
+        better = (count > best_count) | ((count == best_count) & (candidate < best))
+        best = np.where(better, candidate, best)
+        best_count = np.where(better, count, best_count)
+    return best.astype(np.int64)

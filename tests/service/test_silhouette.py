@@ -11,6 +11,7 @@ from service.ply import TriangleMesh
 from service.silhouette import (
     SilhouetteError,
     Window,
+    _block_mode,
     bounding_window,
     coverage,
     coverage_and_parts,
@@ -118,3 +119,16 @@ def test_the_front_faces_of_a_closed_box_draw_its_whole_silhouette() -> None:
     assert np.abs(whole - culled).sum() < 0.01 * whole.sum()  # the same silhouette, up to the fill's edge growth
     normals_towards_camera = front_facing(mesh, np.eye(3), np.array([0.0, 0.0, 500.0]))
     assert normals_towards_camera.sum() == 2  # facing the camera head-on: the two triangles of the -z side
+
+
+@pytest.mark.parametrize("supersample", [2, 3, 4])
+def test_the_part_map_takes_each_blocks_commonest_label_ties_to_the_lower(supersample: int) -> None:
+    """Against a direct count per block, on random labels with many ties (the 2x2 case has its own code path)."""
+    rng = np.random.default_rng(supersample)
+    fine = rng.integers(0, 5, (6 * supersample, 7 * supersample)).astype(np.uint8)
+    got = _block_mode(fine, supersample)
+    for r in range(6):
+        for c in range(7):
+            block = fine[r * supersample : (r + 1) * supersample, c * supersample : (c + 1) * supersample]
+            counts = np.bincount(block.ravel(), minlength=5)
+            assert got[r, c] == int(np.argmax(counts))  # argmax keeps the first (lowest) of equal counts
