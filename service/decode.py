@@ -132,11 +132,19 @@ def to_rgb(decoded: NDArray[np.generic]) -> NDArray[np.uint8]:
     return np.ascontiguousarray(img[:, :, 2::-1])
 
 
-def decode_image(data: bytes, limits: ImageLimits | None = None) -> NDArray[np.uint8]:
-    """Encoded JPEG/PNG ``data`` -> ``(H, W, 3)`` uint8 RGB.
+@dataclass(frozen=True)
+class ImageHeader:
+    """What an encoded image's header says: its format and size (width x height, px)."""
 
-    Raises :class:`EmptyImageError`, :class:`NotAnImageError`, :class:`TruncatedImageError` (400),
-    :class:`ImageTooLargeError` (413) or :class:`UnsupportedImageTypeError` (415).
+    format: ImageFormat
+    width: int
+    height: int
+
+
+def probe_image(data: bytes, limits: ImageLimits | None = None) -> ImageHeader:
+    """The format and size of encoded JPEG/PNG ``data``, checked against ``limits``, without decoding a pixel.
+
+    Raises the errors of :func:`decode_image` for everything its header and framing show.
     """
     lim = limits or ImageLimits()
     if not data:
@@ -153,14 +161,23 @@ def decode_image(data: bytes, limits: ImageLimits | None = None) -> NDArray[np.u
         check_pixels(width, height, lim)
         if data.rfind(PNG_IEND) < 0:
             raise TruncatedImageError("the PNG is truncated (no IEND chunk)")
-        flags = cv2.IMREAD_UNCHANGED
     else:
         width, height, scan = jpeg_size_and_scan_start(data)
         check_pixels(width, height, lim)
         if data.rfind(JPEG_EOI) <= scan:
             raise TruncatedImageError("the JPEG is truncated (no end-of-image marker after its scan)")
-        flags = cv2.IMREAD_COLOR  # applies the EXIF orientation
+    return ImageHeader(fmt, width, height)
+
+
+def decode_image(data: bytes, limits: ImageLimits | None = None) -> NDArray[np.uint8]:
+    """Encoded JPEG/PNG ``data`` -> ``(H, W, 3)`` uint8 RGB.
+
+    Raises :class:`EmptyImageError`, :class:`NotAnImageError`, :class:`TruncatedImageError` (400),
+    :class:`ImageTooLargeError` (413) or :class:`UnsupportedImageTypeError` (415).
+    """
+    header = probe_image(data, limits)
+    flags = cv2.IMREAD_UNCHANGED if header.format == "png" else cv2.IMREAD_COLOR  # JPEG: applies EXIF orientation
     decoded = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     if decoded is None or decoded.size == 0:
-        raise NotAnImageError(f"the {fmt.upper()} data is corrupt and cannot be decoded")
+        raise NotAnImageError(f"the {header.format.upper()} data is corrupt and cannot be decoded")
     return to_rgb(decoded)

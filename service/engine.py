@@ -1,17 +1,24 @@
 """The engine between the HTTP routes and the estimators: per request, decode, fan out over objects, gather.
 
 Routes parse a request into encoded image bytes and a :class:`PoseQuery` and shape what the engine returns;
-the engine (as vLLM's split of entrypoints and engine) decodes the image off the event loop, picks the models
-(:class:`service.registry.ModelRegistry`), checks the region against the image, runs every model's estimator
-concurrently in worker threads (their patches meet in each model's batcher), pairs each pose with the
+the engine (as vLLM's split of entrypoints and engine) picks the models (:class:`service.registry.ModelRegistry`),
+reads the image's size from its header, estimates the request's cost (:mod:`service.cost`; 413 past
+``max_request_cost``) and waits for admission (:class:`service.admission.Admission`; 503 when refused). Admitted,
+it decodes the image off the event loop, checks the region against the image, runs every model's estimator
+concurrently in its own worker threads (their patches meet in each model's batcher), pairs each pose with the
 intrinsics it was estimated with (the request's ``K``, else the model's training camera), sorts the poses best
 score first and sums the stage timings over the models.
+
+Every call takes the request's :class:`service.deadline.Deadline`: the estimators check it between stages, per
+region and before each network call, so a request past its deadline or cancelled (its client gone) stops
+computing; when one object's estimator fails, the others stop at their next check.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -19,8 +26,11 @@ import anyio
 import numpy as np
 from numpy.typing import NDArray
 
-from service.decode import ImageLimits, decode_image
-from service.errors import InvalidFieldError
+from service.admission import Admission, Arrival
+from service.cost import CostQuery, detect_cost, request_cost
+from service.deadline import Deadline, DeadlineExceededError, RequestCancelledError
+from service.decode import ImageLimits, decode_image, probe_image
+from service.errors import InvalidFieldError, TooCostlyError
 from service.geometry import project
 from service.overlay import BoxDrawing, draw_boxes, encode_png, palette_colour
 from service.pipeline.timing import Timings, recording
@@ -29,6 +39,8 @@ from service.registry import ModelRegistry, ServedModel
 from service.telemetry import Metrics
 
 T = TypeVar("T")
+WORKER_THREADS = 64
+"""Threads the engine computes in at most (its own pool: health, metrics and the event loop never wait for it)."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +72,7 @@ class Found:
 @dataclass(frozen=True)
 class Answer:
     """A request's result: the decoded image, what was found (poses best first, or detections), the stage times
-    summed over the models, the decoding's and the whole call's wall time (ms)."""
+    summed over the models, the decoding's, the whole call's and the wait for admission's wall time (ms)."""
 
     image_rgb: NDArray[np.uint8]
     poses: list[Found]
@@ -69,6 +81,7 @@ class Answer:
     decode_ms: float
     total_ms: float
     objects: list[str]
+    queue_ms: float = 0.0
 
     @property
     def image_wh(self) -> tuple[int, int]:
@@ -76,68 +89,137 @@ class Answer:
 
 
 class Engine:
-    """Schedules requests over the models of ``registry``; ``limits`` bound the images it decodes."""
+    """Schedules requests over the models of ``registry``; ``limits`` bound the images it decodes, ``admission``
+    the work it computes at once, ``max_request_cost`` the cost of one request."""
 
-    def __init__(self, registry: ModelRegistry, limits: ImageLimits, metrics: Metrics) -> None:
+    def __init__(
+        self,
+        registry: ModelRegistry,
+        limits: ImageLimits,
+        metrics: Metrics,
+        admission: Admission | None = None,
+        max_request_cost: int | None = None,
+    ) -> None:
         self.registry = registry
         self.limits = limits
         self.metrics = metrics
+        self.admission = admission or Admission()
+        self.max_request_cost = max_request_cost
+        self.limiter = anyio.CapacityLimiter(WORKER_THREADS)
 
     def require_ready(self) -> None:
-        """:class:`service.errors.NotReadyError` (503) unless every model is loaded and warm."""
-        self.registry.require_ready()
+        """:class:`service.errors.NotReadyError` (503) while no model can be served (loading, none loaded, closing)."""
+        self.registry.require_serving()
 
-    async def pose(self, data: bytes, query: PoseQuery) -> Answer:
-        """The poses of the objects ``query`` asks for in the encoded image ``data``.
+    def arrival(self, deadline: Deadline) -> Arrival:
+        """A request whose body is about to be read (:meth:`service.admission.Admission.arrive`; 503 if refused)."""
+        return self.admission.arrive(deadline)
 
-        Raises the registry's errors (503 not ready, 404 unknown object), the decoder's (4xx), and
-        :class:`service.errors.InvalidFieldError` for a region that does not overlap the image by a heatmap cell.
+    async def pose(
+        self, data: bytes, query: PoseQuery, deadline: Deadline | None = None, arrival: Arrival | None = None
+    ) -> Answer:
+        """The poses of the objects ``query`` asks for in the encoded image ``data``, by ``deadline`` (``arrival``:
+        the request's :meth:`arrival`, if it made one).
+
+        Raises the registry's errors (503 not ready, 404 unknown object), the decoder's (4xx),
+        :class:`service.errors.TooCostlyError` (413), admission's (503),
+        :class:`service.errors.InvalidFieldError` for a region that does not overlap the image by a heatmap cell,
+        and :class:`service.deadline.RequestCancelledError` once the deadline passes or the request is cancelled.
         """
+        deadline = deadline or Deadline(None)
         selected = self.registry.select(query.objects)
         t0 = time.perf_counter()
-        image, decode_ms = await self._decode(data)
-        height, width = image.shape[:2]
-        if query.region is not None:
-            check_region(query.region, width, height, max(m.model.meta.heatmap_scale_px for m in selected))
+        header = probe_image(data, self.limits)
+        q = CostQuery(detection=query.region is None, num_patches=query.num_patches, max_instances=query.max_instances)
+        cost = request_cost([(m.estimator.config, m.model.meta) for m in selected], header.width, header.height, q)
+        self._check_cost(cost)
+        async with self.admission.admitted(cost, deadline, arrival):
+            queue_ms = (time.perf_counter() - t0) * 1e3
+            deadline.check()
+            image, decode_ms = await self._decode(data)
+            height, width = image.shape[:2]
+            if query.region is not None:
+                check_region(query.region, width, height, max(m.model.meta.heatmap_scale_px for m in selected))
 
-        def run(served: ServedModel) -> tuple[list[PoseResult], Timings]:
-            q = query
-            return served.estimator.estimate(image, q.K, q.region, q.num_patches, q.seed, q.max_instances)
+            def run(served: ServedModel) -> tuple[list[PoseResult], Timings]:
+                with self._guarded(deadline):
+                    qr = query
+                    return served.estimator.estimate(
+                        image, qr.K, qr.region, qr.num_patches, qr.seed, qr.max_instances, cancel=deadline.check
+                    )
 
-        outputs = await fan_out(selected, run)
+            outputs = await fan_out(selected, run, self.limiter)
         timings, found = Timings(), []
         for served, (poses, t) in zip(selected, outputs, strict=True):
             timings.add(t)
             K = served.model.meta.camera.K() if query.K is None else query.K
             found += [Found(served.name, p, K, served.model.meta.corners_3d()) for p in poses]
         found.sort(key=lambda f: -f.pose.score)
-        return self._answer(image, found, [], timings, decode_ms, t0, selected)
+        return self._answer(image, found, [], timings, decode_ms, t0, selected, queue_ms)
 
-    async def detect(self, data: bytes, objects: list[str] | None, max_instances: int | None) -> Answer:
-        """The regions where each of ``objects`` (all when ``None``) is found in ``data``, best score first."""
+    async def detect(
+        self,
+        data: bytes,
+        objects: list[str] | None,
+        max_instances: int | None,
+        deadline: Deadline | None = None,
+        arrival: Arrival | None = None,
+    ) -> Answer:
+        """The regions where each of ``objects`` (all when ``None``) is found in ``data``, best score first; the
+        errors of :meth:`pose`."""
+        deadline = deadline or Deadline(None)
         selected = self.registry.select(objects)
         t0 = time.perf_counter()
-        image, decode_ms = await self._decode(data)
+        header = probe_image(data, self.limits)
+        cost = detect_cost([(m.estimator.config, m.model.meta) for m in selected], header.width, header.height)
+        self._check_cost(cost)
+        async with self.admission.admitted(cost, deadline, arrival):
+            queue_ms = (time.perf_counter() - t0) * 1e3
+            deadline.check()
+            image, decode_ms = await self._decode(data)
 
-        def run(served: ServedModel) -> tuple[list[Detection], Timings]:
-            with recording() as t:
-                return served.estimator.detect(image, max_instances), t
+            def run(served: ServedModel) -> tuple[list[Detection], Timings]:
+                with self._guarded(deadline), recording() as t:
+                    return served.estimator.detect(image, max_instances), t
 
-        outputs = await fan_out(selected, run)
+            outputs = await fan_out(selected, run, self.limiter)
         timings, detections = Timings(), []
         for served, (found, t) in zip(selected, outputs, strict=True):
             timings.add(t)
             detections += [(served.name, d) for d in found]
         detections.sort(key=lambda nd: -nd[1].score)
-        return self._answer(image, [], detections, timings, decode_ms, t0, selected)
+        return self._answer(image, [], detections, timings, decode_ms, t0, selected, queue_ms)
 
     async def overlay_png(self, answer: Answer) -> bytes:
         """A PNG of the answer's image with each pose's 3D box drawn (off the event loop)."""
-        return await anyio.to_thread.run_sync(overlay_png, answer)
+        return await anyio.to_thread.run_sync(overlay_png, answer, limiter=self.limiter)
+
+    def _check_cost(self, cost: int) -> None:
+        if self.max_request_cost is not None and cost > self.max_request_cost:
+            raise TooCostlyError(
+                f"the request's estimated cost is {cost}, more than the limit of {self.max_request_cost}: "
+                "send a region, fewer objects or a smaller image",
+                cost=cost,
+                max_cost=self.max_request_cost,
+            )
+
+    @contextmanager
+    def _guarded(self, deadline: Deadline) -> Iterator[None]:
+        """A worker thread's block: ``deadline`` current (the network calls check it), a deadline passed counted,
+        and any failure cancelling the request's other threads."""
+        with deadline.bound():
+            try:
+                yield
+            except DeadlineExceededError:
+                self.metrics.cancelled.labels(reason="deadline").inc()
+                raise
+            except Exception:
+                deadline.cancel(RequestCancelledError("another object of the request failed"), notify=False)
+                raise
 
     async def _decode(self, data: bytes) -> tuple[NDArray[np.uint8], float]:
         t0 = time.perf_counter()
-        image = await anyio.to_thread.run_sync(decode_image, data, self.limits)
+        image = await anyio.to_thread.run_sync(decode_image, data, self.limits, limiter=self.limiter)
         return image, (time.perf_counter() - t0) * 1e3
 
     def _answer(
@@ -149,10 +231,11 @@ class Engine:
         decode_ms: float,
         t0: float,
         selected: list[ServedModel],
+        queue_ms: float,
     ) -> Answer:
         self.metrics.observe_stages(decode_ms, timings)
         total_ms = (time.perf_counter() - t0) * 1e3
-        return Answer(image, poses, detections, timings, decode_ms, total_ms, [m.name for m in selected])
+        return Answer(image, poses, detections, timings, decode_ms, total_ms, [m.name for m in selected], queue_ms)
 
 
 def check_region(region: Region, width: int, height: int, cell_px: int) -> None:
@@ -166,14 +249,17 @@ def check_region(region: Region, width: int, height: int, cell_px: int) -> None:
         )
 
 
-async def fan_out(selected: list[ServedModel], run: Callable[[ServedModel], T]) -> list[T]:
-    """``run(model)`` for every model, concurrently in worker threads; results in the order of ``selected``."""
+async def fan_out(
+    selected: list[ServedModel], run: Callable[[ServedModel], T], limiter: anyio.CapacityLimiter | None = None
+) -> list[T]:
+    """``run(model)`` for every model, concurrently in worker threads (of ``limiter``, default anyio's); results in
+    the order of ``selected``."""
     if len(selected) == 1:
-        return [await anyio.to_thread.run_sync(run, selected[0])]
+        return [await anyio.to_thread.run_sync(run, selected[0], limiter=limiter)]
     results: dict[int, T] = {}
 
     async def one(i: int, served: ServedModel) -> None:
-        results[i] = await anyio.to_thread.run_sync(run, served)
+        results[i] = await anyio.to_thread.run_sync(run, served, limiter=limiter)
 
     try:
         async with anyio.create_task_group() as tg:

@@ -1,7 +1,8 @@
 """Typed service errors and the one handler that maps every error to a status and a JSON body.
 
-Body: ``{"error": "<message>", "code": "<code>", ...details}``; a 503 also carries ``Retry-After``.
-Bad input is always a 4xx: only a genuine fault of the service answers 500.
+Body: ``{"error": "<message>", "code": "<code>", ...details}``; a 503 or a 429 also carries ``Retry-After``, a 401
+``WWW-Authenticate``. Bad input is always a 4xx: only a genuine fault of the service answers 500. The middlewares,
+which answer outside FastAPI's handlers, send the same responses with :func:`send_error`.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+from starlette.types import Receive, Scope, Send
 
 from service.batching import BatcherClosedError, QueueFullError
+from service.deadline import ClientGoneError, DeadlineExceededError, RequestCancelledError, ShutdownError
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +41,9 @@ class ServiceError(Exception):
 
     def body(self) -> dict[str, Any]:
         return {"error": self.message, "code": self.code, **self.details}
+
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(self.retry_after_s)} if self.retry_after_s is not None else {}
 
 
 class BadInputError(ServiceError):
@@ -66,6 +73,45 @@ class InvalidFieldError(ServiceError):
 class ImageTooLargeError(ServiceError):
     status = 413
     code = "too_large"
+
+
+class BodyTooLargeError(ImageTooLargeError):
+    """The request body passed its limit while it was read: answered, then the connection is closed (the rest of
+    the body is not read)."""
+
+    def headers(self) -> dict[str, str]:
+        return {"Connection": "close"}
+
+
+class TooCostlyError(ServiceError):
+    """The request's estimated cost exceeds what one request may cost (:mod:`service.cost`)."""
+
+    status = 413
+    code = "too_costly"
+
+
+class RequestTimeoutError(ServiceError):
+    """The request's body did not arrive before its deadline."""
+
+    status = 408
+    code = "request_timeout"
+
+
+class UnauthorizedError(ServiceError):
+    """No API key, or not one of the configured keys."""
+
+    status = 401
+    code = "unauthorized"
+
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": 'Bearer realm="patchpose"'}
+
+
+class RateLimitedError(ServiceError):
+    """The client sent more requests than its rate limit allows."""
+
+    status = 429
+    code = "rate_limited"
 
 
 class UnsupportedImageTypeError(ServiceError):
@@ -98,6 +144,35 @@ class OverloadedError(ServiceError):
     code = "overloaded"
 
 
+class ShuttingDownError(ServiceError):
+    status = 503
+    code = "shutting_down"
+
+    def headers(self) -> dict[str, str]:
+        return {**super().headers(), "Connection": "close"}
+
+
+class ModelUnavailableError(ServiceError):
+    """A model asked for by name did not load (the reason is logged and in ``/health/ready``)."""
+
+    status = 503
+    code = "model_unavailable"
+
+
+class DeadlineError(ServiceError):
+    """The request's deadline passed while it was computed."""
+
+    status = 503
+    code = "deadline_exceeded"
+
+
+class ClientClosedError(ServiceError):
+    """The client hung up before the answer was ready (logged and counted; nobody reads the answer)."""
+
+    status = 499
+    code = "client_closed_request"
+
+
 def as_service_error(exc: Exception, retry_after_s: int) -> ServiceError:
     """The :class:`ServiceError` an exception is answered with."""
     if isinstance(exc, ServiceError):
@@ -106,6 +181,14 @@ def as_service_error(exc: Exception, retry_after_s: int) -> ServiceError:
         return OverloadedError(str(exc), retry_after_s=retry_after_s, model=exc.name)
     if isinstance(exc, BatcherClosedError):
         return NotReadyError("the service is shutting down", retry_after_s=retry_after_s)
+    if isinstance(exc, DeadlineExceededError):
+        return DeadlineError(str(exc), retry_after_s=retry_after_s)
+    if isinstance(exc, ClientGoneError | ClientDisconnect):
+        return ClientClosedError("the client closed the connection")
+    if isinstance(exc, ShutdownError):
+        return ShuttingDownError("the service stopped before the request could finish", retry_after_s=retry_after_s)
+    if isinstance(exc, RequestCancelledError):
+        return ServiceError(f"the request was cancelled: {exc}")
     if isinstance(exc, RequestValidationError):
         problems = [
             {"field": ".".join(str(p) for p in e.get("loc", ()) if p != "body"), "message": e.get("msg", "")}
@@ -125,15 +208,36 @@ def as_service_error(exc: Exception, retry_after_s: int) -> ServiceError:
     return ServiceError("internal server error")
 
 
+def error_response(error: ServiceError) -> JSONResponse:
+    """The JSON response of ``error``: its status, body and headers."""
+    return JSONResponse(error.body(), status_code=error.status, headers=error.headers() or None)
+
+
+async def send_error(scope: Scope, receive: Receive, send: Send, error: ServiceError) -> None:
+    """Answer an ASGI request with ``error`` (for middlewares), its code recorded for the metrics."""
+    scope.setdefault("state", {})["error_code"] = error.code
+    await error_response(error)(scope, receive, send)
+
+
+HANDLED = (
+    ServiceError,
+    QueueFullError,
+    BatcherClosedError,
+    RequestCancelledError,
+    ClientDisconnect,
+    RequestValidationError,
+    StarletteHTTPException,
+)
+
+
 def install_error_handler(app: FastAPI, retry_after_s: int) -> None:
     """Answer every error raised while handling a request with :func:`as_service_error`'s status and body."""
 
     async def handle(request: Request, exc: Exception) -> JSONResponse:
         error = as_service_error(exc, retry_after_s)
         request.state.error_code = error.code
-        headers = {"Retry-After": str(error.retry_after_s)} if error.retry_after_s is not None else None
-        return JSONResponse(error.body(), status_code=error.status, headers=headers)
+        return error_response(error)
 
-    for exc_type in (ServiceError, QueueFullError, BatcherClosedError, RequestValidationError, StarletteHTTPException):
+    for exc_type in HANDLED:
         app.add_exception_handler(exc_type, handle)
     app.add_exception_handler(Exception, handle)

@@ -3,6 +3,10 @@
 Units: pixels for image quantities (origin at the centre of the top-left pixel, ``x`` right, ``y``
 down), millimetres for translations, milliseconds for timings. Poses map model to camera
 coordinates in the OpenCV camera frame: ``X_c = R @ X_m + t_mm``.
+
+The server validates requests against these models strictly (``strict=True`` at its boundary,
+:mod:`service.routes.inputs`): a number is a finite JSON number within its range, an integer a JSON integer
+(``true`` and ``2.0`` are not integers), unknown fields are refused.
 """
 
 from __future__ import annotations
@@ -19,6 +23,11 @@ Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Matrix3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
 Corners2D = Annotated[list[Vec2], Field(min_length=8, max_length=8)]
+ObjectName = Annotated[str, Field(min_length=1, max_length=64)]
+
+MAX_FOCAL_PX = 1e6
+MAX_COORD_PX = 1 << 20
+MAX_OBJECTS = 32
 
 CAMERA_EXAMPLE: dict[str, JsonValue] = {"fx": 572.4114, "fy": 573.57043, "cx": 325.2611, "cy": 242.04899}
 REGION_EXAMPLE: dict[str, JsonValue] = {"x": 240, "y": 160, "w": 160, "h": 160}
@@ -27,12 +36,14 @@ REGION_EXAMPLE: dict[str, JsonValue] = {"x": 240, "y": 160, "w": 160, "h": 160}
 class Camera(BaseModel):
     """Pinhole intrinsics in pixels (no distortion)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", json_schema_extra={"examples": [CAMERA_EXAMPLE]})
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [CAMERA_EXAMPLE]}
+    )
 
-    fx: float = Field(gt=0, description="focal length along x, px")
-    fy: float = Field(gt=0, description="focal length along y, px")
-    cx: float = Field(description="principal point x, px")
-    cy: float = Field(description="principal point y, px")
+    fx: float = Field(ge=1, le=MAX_FOCAL_PX, description="focal length along x, px")
+    fy: float = Field(ge=1, le=MAX_FOCAL_PX, description="focal length along y, px")
+    cx: float = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX, description="principal point x, px")
+    cy: float = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX, description="principal point y, px")
 
 
 class Region(BaseModel):
@@ -40,10 +51,10 @@ class Region(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", json_schema_extra={"examples": [REGION_EXAMPLE]})
 
-    x: int
-    y: int
-    w: int = Field(gt=0)
-    h: int = Field(gt=0)
+    x: int = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX)
+    y: int = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX)
+    w: int = Field(gt=0, le=MAX_COORD_PX)
+    h: int = Field(gt=0, le=MAX_COORD_PX)
 
 
 class PoseOptions(BaseModel):
@@ -51,12 +62,14 @@ class PoseOptions(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    objects: list[str] | None = Field(default=None, description="object names; default: every loaded model")
+    objects: list[ObjectName] | None = Field(
+        default=None, min_length=1, max_length=MAX_OBJECTS, description="object names; default: every loaded model"
+    )
     camera: Camera | None = Field(default=None, description="intrinsics; default: each model's training camera")
     region: Region | None = Field(default=None, description="skip detection and estimate in this region")
-    num_patches: int | None = Field(default=None, ge=1, description="patches sampled per region")
+    num_patches: int | None = Field(default=None, ge=1, lt=2**31, description="patches sampled per region")
     seed: int | None = Field(default=None, ge=0, lt=2**63, description="seed of the patch sampling")
-    max_instances: int | None = Field(default=None, ge=1, description="instances per object at most")
+    max_instances: int | None = Field(default=None, ge=1, lt=2**31, description="instances per object at most")
 
 
 class PoseJSONRequest(PoseOptions):
@@ -83,6 +96,7 @@ class Timings(BaseModel):
     pnp_ms: float = 0.0
     refine_ms: float = 0.0
     total_ms: float = 0.0
+    queue_ms: float = Field(default=0.0, description="waiting for admission (part of total_ms)")
 
 
 class PoseInstance(BaseModel):
@@ -155,6 +169,9 @@ class Health(BaseModel):
 
     status: Literal["ok"]
     models: list[str] = Field(default_factory=list, description="models loaded and warmed up")
+    failed: dict[str, str] | None = Field(
+        default=None, description="models that failed to load (by directory name) and why; absent when none"
+    )
 
 
 class ErrorBody(BaseModel):

@@ -1,6 +1,7 @@
 """The service's settings, read from ``PATCHPOSE_*`` environment variables (pydantic-settings).
 
-Deployment knobs (where the models are, how to batch, what to accept) and which pipeline preset to run
+Deployment knobs (where the models are, how to batch, what to accept, how much work to admit, how to drain, who
+may call) and which pipeline preset to run
 (:data:`service.pipeline.config.PRESETS`); the pipeline fields default to ``None``, "the preset's", so that
 :mod:`service.pipeline.config` alone says what the service runs by default. Everything about a model is in
 its ONNX file's metadata.
@@ -9,17 +10,19 @@ its ONNX file's metadata.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Self
+from typing import Annotated, Self
 
-from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from service.admission import AdmissionConfig
 from service.batching import BatchingConfig
 from service.decode import ImageLimits
 from service.pipeline.config import Overrides, PipelineConfig, preset
 
 ENV_PREFIX = "PATCHPOSE_"
 PRESET = "the pipeline preset's"
+MIN_API_KEY_CHARS = 16
 
 
 class Settings(BaseSettings):
@@ -43,6 +46,44 @@ class Settings(BaseSettings):
     max_image_pixels: int = Field(default=4096 * 4096, ge=1, description="largest decoded image, pixels")
     max_num_patches: int = Field(default=1024, ge=1, description="largest num_patches a request may ask for")
     max_instances_limit: int = Field(default=16, ge=1, description="largest max_instances a request may ask for")
+    max_buffered_body_bytes: int = Field(
+        default=128 * 1024 * 1024, ge=1, description="request bodies held in memory at once, all requests; 503 past it"
+    )
+
+    request_timeout_s: float = Field(
+        default=30.0, gt=0, le=3600, description="deadline of a request; a client may lower it (X-Request-Timeout)"
+    )
+    max_inflight_requests: int = Field(default=8, ge=1, description="requests computing at once per process")
+    max_inflight_cost: int = Field(
+        default=10_000, ge=1, description="estimated cost computing at once (network patches, service.cost)"
+    )
+    max_request_cost: int = Field(default=40_000, ge=1, description="estimated cost of one request at most; 413 past")
+    max_queued_requests: int = Field(default=32, ge=0, description="requests waiting for admission at most")
+    max_queue_wait_s: float = Field(default=5.0, ge=0, description="estimated wait for admission at most; 503 past")
+    initial_throughput: float = Field(
+        default=2000.0, gt=0, description="cost per second assumed before the process has measured its own"
+    )
+    readiness_overload_s: float | None = Field(
+        default=None, gt=0, description="/health/ready answers 503 after shedding load this long; None: never"
+    )
+    ready_requires_all_models: bool = Field(
+        default=True, description="/health/ready needs every model; false: at least one (the others reported)"
+    )
+    drain_timeout_s: float = Field(
+        default=20.0, gt=0, description="after SIGTERM, the longest wait for requests in flight before exiting"
+    )
+    malloc_arena_max: int | None = Field(
+        default=2, ge=1, description="glibc malloc arenas (bounds fragmentation across threads); None: glibc's"
+    )
+
+    api_keys: Annotated[tuple[SecretStr, ...], NoDecode] = Field(
+        default=(), description="bearer tokens, comma-separated; every endpoint but /health/* needs one; (): open"
+    )
+    rate_limit_per_s: float | None = Field(
+        default=None, gt=0, description="requests per second per client (API key, else address); None: no limit"
+    )
+    rate_limit_burst: int = Field(default=20, ge=1, description="requests a client may make at once")
+    docs: bool = Field(default=True, description="serve /docs (self-contained HTML) and /openapi.json")
 
     pipeline: str = Field(default="default", description="pipeline preset: 'default' (the service's) or 'paper'")
     default_num_patches: int | None = Field(default=None, ge=1, description=f"patches per region; None: {PRESET}")
@@ -71,6 +112,18 @@ class Settings(BaseSettings):
     @classmethod
     def _known_preset(cls, v: str) -> str:
         preset(v)
+        return v
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, v: object) -> object:
+        return tuple(k.strip() for k in v.split(",") if k.strip()) if isinstance(v, str) else v
+
+    @field_validator("api_keys")
+    @classmethod
+    def _long_keys(cls, v: tuple[SecretStr, ...]) -> tuple[SecretStr, ...]:
+        if any(len(k.get_secret_value()) < MIN_API_KEY_CHARS for k in v):
+            raise ValueError(f"every API key needs at least {MIN_API_KEY_CHARS} characters")
         return v
 
     @model_validator(mode="after")
@@ -105,3 +158,13 @@ class Settings(BaseSettings):
 
     def image_limits(self) -> ImageLimits:
         return ImageLimits(max_bytes=self.max_image_bytes, max_pixels=self.max_image_pixels)
+
+    def admission(self) -> AdmissionConfig:
+        return AdmissionConfig(
+            max_inflight_requests=self.max_inflight_requests,
+            max_inflight_cost=self.max_inflight_cost,
+            max_queued_requests=self.max_queued_requests,
+            max_queue_wait_s=self.max_queue_wait_s,
+            initial_throughput=self.initial_throughput,
+            retry_after_s=self.retry_after_s,
+        )

@@ -7,9 +7,17 @@
   accumulate, pnp, refine);
 * ``patchpose_batch_patches{model}`` and ``patchpose_batch_requests{model}``: histograms of rows and
   of requests merged into each network call; ``patchpose_queue_patches{model}``: rows waiting now;
-* ``patchpose_models_ready``: 1 once every model is loaded and warmed up.
+* ``patchpose_models_ready``: 1 while ready (:attr:`service.registry.ModelRegistry.ready`);
+  ``patchpose_models_failed``: models that did not load;
+* ``patchpose_requests_in_flight``: requests being served, the probes and metrics not counted;
+* admission (:mod:`service.admission`): ``patchpose_admission_inflight``, ``patchpose_admission_inflight_cost``,
+  ``patchpose_admission_queued``, ``patchpose_admission_throughput`` (cost per busy second), and
+  ``patchpose_shed_total{reason}``: requests refused; ``patchpose_cancelled_total{reason}``: requests whose work
+  stopped early (``deadline``, ``client_gone``);
+* ``process_*``: the process's memory, CPU and file descriptors (``process_resident_memory_bytes``).
 
-Endpoints are labelled by route template (``/pose``), unknown paths as ``unmatched``.
+Endpoints are labelled by route template (``/pose``), unknown paths as ``unmatched``. Every response carries
+``Server-Timing: app;dur=<ms>``, the time from the request's arrival at the app to its answer's start.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -70,7 +78,23 @@ class Metrics:
             registry=r,
         )
         self.queue_patches = Gauge("patchpose_queue_patches", "patches waiting per model", ["model"], registry=r)
-        self.models_ready = Gauge("patchpose_models_ready", "1 when every model is loaded and warm", registry=r)
+        self.models_ready = Gauge("patchpose_models_ready", "1 while the models are ready", registry=r)
+        self.models_failed = Gauge("patchpose_models_failed", "models that failed to load", registry=r)
+        self.admission = {
+            what: Gauge(f"patchpose_admission_{what}", help_, registry=r)
+            for what, help_ in (
+                ("inflight", "requests admitted and computing"),
+                ("inflight_cost", "estimated cost of the requests computing"),
+                ("queued", "requests waiting for admission"),
+                ("throughput", "cost completed per second while busy"),
+            )
+        }
+        self.in_flight = Gauge(
+            "patchpose_requests_in_flight", "requests being served (the probes and metrics not counted)", registry=r
+        )
+        self.shed = Counter("patchpose_shed", "requests refused by admission control", ["reason"], registry=r)
+        self.cancelled = Counter("patchpose_cancelled", "requests whose work stopped early", ["reason"], registry=r)
+        ProcessCollector(registry=r)
 
     def batch_observer(self, model: str) -> Callable[[int, int], None]:
         """A :data:`service.batching.BatchObserver` recording into the batch histograms of ``model``."""
@@ -85,6 +109,10 @@ class Metrics:
     def track_queue(self, model: str, queued: Callable[[], float]) -> None:
         """Report ``queued()`` as the queue depth of ``model`` at every scrape."""
         self.queue_patches.labels(model=model).set_function(queued)
+
+    def track_admission(self, what: str, value: Callable[[], float]) -> None:
+        """Report ``value()`` as the admission gauge ``what`` (``inflight``, ``inflight_cost``, ...) at every scrape."""
+        self.admission[what].set_function(value)
 
     def observe_stages(self, decode_ms: float, timings: Timings) -> None:
         """Record one request's decoding and pipeline stage times (ms) in the stage histogram."""
@@ -115,6 +143,8 @@ class MetricsMiddleware:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = int(message["status"])
+                timing = f"app;dur={(time.perf_counter() - start) * 1e3:.1f}".encode()
+                message = {**message, "headers": [*message.get("headers", []), (b"server-timing", timing)]}
             await send(message)
 
         try:

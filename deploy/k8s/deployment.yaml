@@ -1,6 +1,7 @@
 # patchpose inference service. Stateless: every replica loads the same baked-in models, so replicas
 # scale out behind the Service (see hpa.yaml). One uvicorn process per pod; onnxruntime's intra-op
-# threads match the CPU limit.
+# threads match the CPU limit. Each pod admits a bounded amount of work and refuses the rest with
+# 503 + Retry-After at once (docs/reliability.md), so the HPA sees the CPU while clients see fast refusals.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -27,6 +28,7 @@ spec:
         prometheus.io/port: "8000"
         prometheus.io/path: /metrics
     spec:
+      # preStop (5 s) + PATCHPOSE_DRAIN_TIMEOUT_S (20 s) fit in the grace period, with 5 s to spare
       terminationGracePeriodSeconds: 30
       securityContext:
         runAsNonRoot: true
@@ -59,8 +61,39 @@ spec:
               value: "8192"
             - name: PATCHPOSE_MAX_IMAGE_BYTES
               value: "20971520"
+            - name: PATCHPOSE_MAX_BUFFERED_BODY_BYTES
+              value: "134217728"
+            # admission control (service/admission.py): work computing at once, the queue, the deadline
+            - name: PATCHPOSE_REQUEST_TIMEOUT_S
+              value: "30"
+            - name: PATCHPOSE_MAX_INFLIGHT_REQUESTS
+              value: "8"
+            - name: PATCHPOSE_MAX_INFLIGHT_COST
+              value: "10000"
+            - name: PATCHPOSE_MAX_REQUEST_COST
+              value: "40000"
+            - name: PATCHPOSE_MAX_QUEUED_REQUESTS
+              value: "32"
+            - name: PATCHPOSE_MAX_QUEUE_WAIT_S
+              value: "5"
+            # readiness: every model must load (a broken image stalls the rollout instead of serving less)
+            - name: PATCHPOSE_READY_REQUIRES_ALL_MODELS
+              value: "true"
+            - name: PATCHPOSE_DRAIN_TIMEOUT_S
+              value: "20"
+            - name: PATCHPOSE_MALLOC_ARENA_MAX
+              value: "2"
+            # API keys (comma-separated bearer tokens) from a Secret; without it every endpoint is open
+            - name: PATCHPOSE_API_KEYS
+              valueFrom:
+                secretKeyRef:
+                  name: patchpose-api-keys
+                  key: keys
+                  optional: true
             - name: PATCHPOSE_LOG_LEVEL
               value: info
+          # memory: the peak under twice the capacity and a 100-request burst stays under 1 GiB (docs/reliability.md);
+          # the limit leaves room for the worst case the settings allow (8 large images in flight, full body budget)
           resources:
             requests:
               cpu: "1"
@@ -104,7 +137,7 @@ spec:
             - name: tmp
               mountPath: /tmp
       volumes:
-        # multipart uploads larger than 1 MiB spool to /tmp
+        # request bodies are held in memory (bounded), never spooled; /tmp is only for the libraries' own use
         - name: tmp
           emptyDir:
-            sizeLimit: 256Mi
+            sizeLimit: 16Mi

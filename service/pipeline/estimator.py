@@ -13,7 +13,9 @@ that order, so a seed gives the same poses on one machine. Each stage records it
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +31,9 @@ from service.pipeline.timing import Timings, recording
 from service.pipeline.types import Detection, PoseResult, Predict, Region, check_image, request_K
 from service.ply import TriangleMesh
 from service.refinement.score import DistanceField, signed_distance
+
+StageArgs = ParamSpec("StageArgs")
+StageResult = TypeVar("StageResult")
 
 
 class CalibrationMismatchError(ValueError):
@@ -97,6 +102,7 @@ class PoseEstimator:
         seed: int | None = None,
         max_instances: int | None = None,
         sampler: PatchSampler | None = None,
+        cancel: Callable[[], None] | None = None,
     ) -> tuple[list[PoseResult], Timings]:
         """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (3, 3) (default: the model's camera),
         best first, and the time each stage took.
@@ -105,6 +111,8 @@ class PoseEstimator:
         reproducible; ``num_patches`` and ``max_instances`` override the configured ones. Regions whose PnP fails
         are dropped, so the list may be empty. ``sampler`` replaces the configured patch sampler for the first
         pass (an evaluation seam, e.g. an oracle's centres; it needs ``region``, ``ValueError`` otherwise).
+        ``cancel`` is called before detection and before each region's pose, rescaled pass and refinement; what it
+        raises (a cancelled request's error) ends the call there.
         """
         check_image(image_rgb)
         if sampler is not None and region is None:
@@ -112,17 +120,34 @@ class PoseEstimator:
         K = request_K(K, self._K)
         n = self.config.num_patches if num_patches is None else num_patches
         wanted = self.config.max_instances if max_instances is None else max_instances
+        detect, propose = _after(cancel, self.detect), _after(cancel, self.proposer)
         with recording() as timings:
             rng = np.random.default_rng(seed)
             if region is not None:
                 regions = [region]
             else:
-                regions = [d.region for d in self.detect(image_rgb, max(wanted, self.config.detect_candidates))]
-            poses = [p for r in regions if (p := self.proposer(image_rgb, K, r, n, rng, sampler)) is not None]
+                regions = [d.region for d in detect(image_rgb, max(wanted, self.config.detect_candidates))]
+            poses = [p for r in regions if (p := propose(image_rgb, K, r, n, rng, sampler)) is not None]
             if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
                 poses = sorted(poses, key=lambda p: -p.score)[:wanted]
             if self.rescaler is not None:
-                poses = [self.rescaler(image_rgb, K, p, n, rng) for p in poses]
+                rescale = _after(cancel, self.rescaler)
+                poses = [rescale(image_rgb, K, p, n, rng) for p in poses]
             if self.refiner is not None:
-                poses = [self.refiner(p, image_rgb, K) for p in poses]
+                refine = _after(cancel, self.refiner)
+                poses = [refine(p, image_rgb, K) for p in poses]
         return poses, timings
+
+
+def _after(
+    cancel: Callable[[], None] | None, stage: Callable[StageArgs, StageResult]
+) -> Callable[StageArgs, StageResult]:
+    """``stage`` called after ``cancel()`` (the cancellation hook of :meth:`PoseEstimator.estimate`), if any."""
+    if cancel is None:
+        return stage
+
+    def call(*args: StageArgs.args, **kwargs: StageArgs.kwargs) -> StageResult:
+        cancel()
+        return stage(*args, **kwargs)
+
+    return call

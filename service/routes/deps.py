@@ -1,11 +1,13 @@
-"""What route handlers take from the app: its settings, metrics, model registry and engine."""
+"""What route handlers take from the app: its settings, metrics, model registry, engine, lifecycle, body budget."""
 
 from __future__ import annotations
 
 from fastapi import Request
 
 from service.engine import Engine
+from service.lifecycle import Lifecycle
 from service.registry import ModelRegistry
+from service.routes.body import BodyBudget
 from service.settings import Settings
 from service.telemetry import Metrics
 
@@ -28,3 +30,13 @@ def settings_of(request: Request) -> Settings:
 def metrics_of(request: Request) -> Metrics:
     metrics: Metrics = request.app.state.metrics
     return metrics
+
+
+def lifecycle_of(request: Request) -> Lifecycle:
+    lifecycle: Lifecycle = request.app.state.lifecycle
+    return lifecycle
+
+
+def budget_of(request: Request) -> BodyBudget:
+    budget: BodyBudget = request.app.state.body_budget
+    return budget

@@ -3,7 +3,12 @@
 Multipart: the file field ``image`` plus text fields ``objects`` (comma-separated names), ``camera``
 and ``region`` (JSON objects), ``num_patches``, ``seed``, ``max_instances``. JSON: a
 :class:`service.schemas.PoseJSONRequest`. Both end as the encoded image bytes and one validated
-:class:`service.schemas.PoseOptions`; the body is read asynchronously (a slow client holds no thread).
+:class:`service.schemas.PoseOptions`. The body is read asynchronously as it streams (a slow client holds no
+thread), within the limits of :mod:`service.routes.body` and by the request's deadline (408 after it).
+
+Every value is checked strictly: numbers are finite and in range, integers are integers (not ``true``, not
+``2.0``), a JSON text field is at most :data:`MAX_JSON_DEPTH` deep before it is parsed, ``objects`` names at
+least one object.
 """
 
 from __future__ import annotations
@@ -11,26 +16,34 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
+import anyio
 from fastapi import Request
 from pydantic import ValidationError
-from starlette.datastructures import UploadFile
 
+from service.deadline import Deadline
 from service.engine import PoseQuery
-from service.errors import ImageTooLargeError, InvalidFieldError, UnsupportedImageTypeError
+from service.errors import InvalidFieldError, RequestTimeoutError, UnsupportedImageTypeError
 from service.geometry import K_from_intrinsics
 from service.pipeline.types import Region
+from service.routes.body import BodyHold, read_body, read_form, too_large
 from service.schemas import PoseJSONRequest, PoseOptions
 from service.settings import Settings
 
 MULTIPART = "multipart/form-data"
 JSON = "application/json"
 FORM_OVERHEAD_BYTES = 64 * 1024
-MAX_FORM_FIELDS = 16
 JSON_FIELDS = ("camera", "region")
+INT_FIELDS = ("num_patches", "seed", "max_instances")
 TEXT_FIELDS = ("objects", "camera", "region", "num_patches", "seed", "max_instances")
+MAX_JSON_DEPTH = 4
+INTEGER = re.compile(r"[+-]?[0-9]{1,19}")
+TIMEOUT_HEADER = "X-Request-Timeout"
+SECONDS = re.compile(r"[0-9]{1,9}(\.[0-9]{1,9})?")
 
 
 @dataclass(frozen=True)
@@ -47,12 +60,20 @@ def body_limit(settings: Settings, content_type: str) -> int:
     return (image * 4 // 3 + FORM_OVERHEAD_BYTES) if content_type == JSON else image + FORM_OVERHEAD_BYTES
 
 
-def too_large(size: int, limit: int) -> ImageTooLargeError:
-    return ImageTooLargeError(f"the request body has {size} bytes, more than the limit of {limit}", max_bytes=limit)
+def request_deadline(header: str | None, settings: Settings) -> Deadline:
+    """The request's deadline: ``request_timeout_s``, or the client's ``X-Request-Timeout`` (seconds) if lower."""
+    timeout = settings.request_timeout_s
+    if header is not None:
+        value = header.strip()
+        if not SECONDS.fullmatch(value) or not float(value) > 0:
+            raise InvalidFieldError(f"{TIMEOUT_HEADER} must be a positive number of seconds", field=TIMEOUT_HEADER)
+        timeout = min(timeout, float(value))
+    return Deadline(timeout)
 
 
-async def read_image_request(request: Request, settings: Settings) -> ImageRequest:
-    """Parse a multipart or JSON ``request``; typed 4xx errors for anything malformed."""
+async def read_image_request(request: Request, settings: Settings, hold: BodyHold, deadline: Deadline) -> ImageRequest:
+    """Parse a multipart or JSON ``request``; typed 4xx errors for anything malformed, 408 when the body has not
+    arrived by ``deadline``."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if content_type not in (MULTIPART, JSON):
         raise UnsupportedImageTypeError(
@@ -62,25 +83,21 @@ async def read_image_request(request: Request, settings: Settings) -> ImageReque
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise too_large(int(declared), limit)
-    if content_type == JSON:
-        return await _from_json(request, limit)
-    return await _from_multipart(request, settings)
-
-
-async def _read_body(request: Request, limit: int) -> bytes:
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
-            raise too_large(size, limit)
-        chunks.append(chunk)
-    return b"".join(chunks)
-
-
-async def _from_json(request: Request, limit: int) -> ImageRequest:
-    body = await _read_body(request, limit)
+    remaining = deadline.remaining_s()
     try:
-        parsed = PoseJSONRequest.model_validate_json(body)
+        with anyio.fail_after(None if math.isinf(remaining) else remaining):
+            if content_type == JSON:
+                return from_json(await read_body(request, limit, hold))
+            form = await read_form(request, limit, settings.max_image_bytes, hold)
+    except TimeoutError as exc:
+        raise RequestTimeoutError("the request body did not arrive before the request's deadline") from exc
+    return ImageRequest(data=form.image, options=options_from_form(form.fields))
+
+
+def from_json(body: bytes) -> ImageRequest:
+    """A JSON body (:class:`PoseJSONRequest`) -> the image bytes and the options."""
+    try:
+        parsed = PoseJSONRequest.model_validate_json(body, strict=True)
     except ValidationError as exc:
         raise invalid_options(exc) from exc
     encoded = parsed.image_base64
@@ -90,39 +107,53 @@ async def _from_json(request: Request, limit: int) -> ImageRequest:
         data = base64.b64decode(encoded, validate=True)
     except (binascii.Error, ValueError) as exc:
         raise InvalidFieldError(f"image_base64 is not valid base64: {exc}", field="image_base64") from exc
-    return ImageRequest(data=data, options=PoseOptions(**parsed.model_dump(exclude={"image_base64"})))
+    options = {k: getattr(parsed, k) for k in PoseOptions.model_fields}
+    return ImageRequest(data=data, options=PoseOptions(**options))
 
 
-async def _from_multipart(request: Request, settings: Settings) -> ImageRequest:
-    form = await request.form(max_files=1, max_fields=MAX_FORM_FIELDS)
+def json_depth(text: str) -> int:
+    """How deeply the arrays and objects of JSON ``text`` nest (brackets inside strings ignored)."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def reject_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a finite number")
+
+
+def json_field(key: str, text: str) -> Any:
+    """A multipart JSON text field, parsed once it is known to nest at most :data:`MAX_JSON_DEPTH` deep."""
+    if json_depth(text) > MAX_JSON_DEPTH:
+        raise InvalidFieldError(f"{key} nests deeper than {MAX_JSON_DEPTH} levels", field=key)
     try:
-        image = form.get("image")
-        if image is None:
-            raise InvalidFieldError("the multipart field 'image' (a JPEG or PNG file) is required", field="image")
-        if not isinstance(image, UploadFile):
-            raise InvalidFieldError("the multipart field 'image' must be a file, not text", field="image")
-        if image.size is not None and image.size > settings.max_image_bytes:
-            raise ImageTooLargeError(
-                f"the image has {image.size} bytes, more than the limit of {settings.max_image_bytes}",
-                bytes=image.size,
-                max_bytes=settings.max_image_bytes,
-            )
-        data = await image.read(settings.max_image_bytes + 1)
-        if len(data) > settings.max_image_bytes:
-            raise ImageTooLargeError(
-                f"the image is larger than the limit of {settings.max_image_bytes} bytes",
-                max_bytes=settings.max_image_bytes,
-            )
-        fields: dict[str, str] = {}
-        for key, value in form.multi_items():
-            if key == "image":
-                continue
-            if not isinstance(value, str):
-                raise InvalidFieldError(f"the multipart field {key!r} must be text, not a file", field=key)
-            fields[key] = value
-        return ImageRequest(data=data, options=options_from_form(fields))
-    finally:
-        await form.close()
+        value = json.loads(text, parse_constant=reject_constant)
+    except ValueError as exc:  # json.JSONDecodeError, a non-finite constant, an integer of too many digits
+        raise InvalidFieldError(f"{key} must be a JSON object of finite numbers: {exc}", field=key) from exc
+    if not isinstance(value, dict):
+        raise InvalidFieldError(f"{key} must be a JSON object, not {type(value).__name__}", field=key)
+    return value
+
+
+def int_field(key: str, text: str) -> int:
+    if not INTEGER.fullmatch(text):
+        raise InvalidFieldError(f"{key} must be an integer", field=key)
+    return int(text)
 
 
 def options_from_form(fields: dict[str, str]) -> PoseOptions:
@@ -130,17 +161,17 @@ def options_from_form(fields: dict[str, str]) -> PoseOptions:
     unknown = sorted(set(fields) - set(TEXT_FIELDS))
     if unknown:
         raise InvalidFieldError(f"unknown field(s): {', '.join(unknown)}; known: image, {', '.join(TEXT_FIELDS)}")
-    values: dict[str, Any] = {k: v for k, v in fields.items() if v.strip() != ""}
+    values: dict[str, Any] = {k: v.strip() for k, v in fields.items() if v.strip() != ""}
     if "objects" in values:
         values["objects"] = [o.strip() for o in values["objects"].split(",") if o.strip()]
     for key in JSON_FIELDS:
         if key in values:
-            try:
-                values[key] = json.loads(values[key])
-            except json.JSONDecodeError as exc:
-                raise InvalidFieldError(f"{key} must be a JSON object: {exc}", field=key) from exc
+            values[key] = json_field(key, values[key])
+    for key in INT_FIELDS:
+        if key in values:
+            values[key] = int_field(key, values[key])
     try:
-        return PoseOptions.model_validate(values)
+        return PoseOptions.model_validate(values, strict=True)
     except ValidationError as exc:
         raise invalid_options(exc) from exc
 

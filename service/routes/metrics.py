@@ -1,4 +1,4 @@
-"""``GET /metrics`` in the Prometheus text format."""
+"""``GET /metrics`` in the Prometheus text format (an ``async`` handler: never waits for the engine's threads)."""
 
 from __future__ import annotations
 
@@ -11,5 +11,5 @@ router = APIRouter(tags=["metrics"])
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response)
-def metrics(request: Request) -> Response:
+async def metrics(request: Request) -> Response:
     return Response(content=metrics_of(request).exposition(), media_type=CONTENT_TYPE)

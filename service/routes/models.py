@@ -1,4 +1,5 @@
-"""``GET /models``: the loaded models and the metadata their ONNX files carry."""
+"""``GET /models``: the loaded models and the metadata their ONNX files carry (models that failed to load are
+in ``/health/ready``)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ router = APIRouter(tags=["models"])
 
 
 @router.get("/models", summary="loaded models and their metadata", responses=error_responses(503))
-def list_models(request: Request) -> schemas.ModelsResponse:
-    served = registry_of(request).require_ready()
+async def list_models(request: Request) -> schemas.ModelsResponse:
+    served = registry_of(request).require_serving()
     return schemas.ModelsResponse(
         models=[
             schemas.ModelInfo(name=name, metadata=m.model.meta, has_mesh=m.model.mesh_path is not None)

@@ -55,12 +55,25 @@ def image_request_body(summary: str) -> dict[str, Any]:
 
 ERROR_EXAMPLES: dict[int, list[tuple[str, str]]] = {
     400: [("not_an_image", "the data is not a JPEG or PNG image"), ("truncated_image", "the PNG is truncated")],
+    401: [("unauthorized", "a valid API key is required: Authorization: Bearer <key>")],
     404: [("unknown_object", "unknown object(s): duck")],
-    413: [("too_large", "the image has 30000000 bytes, more than the limit of 20971520")],
+    408: [("request_timeout", "the request body did not arrive before the request's deadline")],
+    413: [
+        ("too_large", "the image has 30000000 bytes, more than the limit of 20971520"),
+        ("too_costly", "the request's estimated cost is 70000, more than the limit of 40000: send a region, ..."),
+    ],
     415: [("unsupported_media_type", "gif images are not supported; send JPEG or PNG")],
     422: [("invalid_field", "camera must be a JSON object: Expecting value: line 1 column 1 (char 0)")],
-    503: [("not_ready", "models are still loading"), ("overloaded", "model 'ape' is overloaded")],
+    429: [("rate_limited", "too many requests from this client")],
+    503: [
+        ("not_ready", "models are still loading"),
+        ("overloaded", "the service is overloaded: the estimated wait is 7.5 s"),
+        ("deadline_exceeded", "the request's deadline of 30 s passed"),
+        ("shutting_down", "the service is shutting down"),
+        ("model_unavailable", "model(s) not loaded: duck"),
+    ],
 }
+RETRY_AFTER = {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}}
 
 
 def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
@@ -69,7 +82,7 @@ def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     for status in statuses:
         examples = {code: {"value": {"error": msg, "code": code}} for code, msg in ERROR_EXAMPLES[status]}
         entry: dict[str, Any] = {"model": ErrorBody, "content": {"application/json": {"examples": examples}}}
-        if status == 503:
-            entry["headers"] = {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}}
+        if status in (429, 503):
+            entry["headers"] = RETRY_AFTER
         out[status] = entry
     return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any, cast
 
@@ -14,11 +15,13 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from service.deadline import ClientGoneError, Deadline, DeadlineExceededError, RequestCancelledError
 from service.decode import ImageLimits
 from service.engine import Answer, Engine, Found, PoseQuery, check_region, fan_out, overlay_png
-from service.errors import InvalidFieldError, OverloadedError, UnknownObjectError
+from service.errors import InvalidFieldError, OverloadedError, TooCostlyError, UnknownObjectError
 from service.geometry import K_from_intrinsics
 from service.overlay import palette_colour
+from service.pipeline.config import PAPER
 from service.pipeline.timing import Timings, stage
 from service.pipeline.types import Detection, PoseResult, Region
 from service.telemetry import Metrics
@@ -40,11 +43,17 @@ def pose(t_mm: tuple[float, float, float] = (0.0, 0.0, 700.0), score: float = 0.
 class FakeEstimator:
     """What the engine calls of an estimator: fixed answers, the arguments recorded."""
 
+    config = PAPER
+
     def __init__(self, poses: list[PoseResult], detections: list[Detection], timings: Timings) -> None:
         self.poses, self.detections, self.timings = poses, detections, timings
         self.calls: list[tuple[Any, ...]] = []
 
-    def estimate(self, image: NDArray[np.uint8], *args: Any) -> tuple[list[PoseResult], Timings]:
+    def estimate(
+        self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None
+    ) -> tuple[list[PoseResult], Timings]:
+        assert cancel is not None  # the engine always hands the request's deadline check
+        cancel()
         self.calls.append((image.shape, *args))
         return self.poses, self.timings
 
@@ -228,3 +237,72 @@ def test_each_object_is_drawn_in_its_own_colour() -> None:
     rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
     assert (rgb == palette_colour(1)).all(axis=2).sum() > 50  # the second object's colour, not the first's
     assert (rgb == palette_colour(0)).all(axis=2).sum() == 0
+
+
+# --- cost, deadline, cancellation -----------------------------------------------------------------------------------
+
+
+def test_a_request_costing_more_than_the_limit_is_refused_before_anything_runs() -> None:
+    a = served("a", pose())
+    eng = Engine(cast(Any, FakeRegistry(a)), ImageLimits(), Metrics(), max_request_cost=200)
+    with pytest.raises(TooCostlyError, match="estimated cost") as info:
+        anyio.run(eng.pose, png_bytes(IMAGE), PoseQuery())  # detection over 320 x 240: 300 windows
+    assert info.value.details["max_cost"] == 200
+    assert a.estimator.calls == []
+    anyio.run(eng.pose, png_bytes(IMAGE), PoseQuery(region=Region(100, 60, 120, 120)))  # a region is cheap
+    with pytest.raises(TooCostlyError):
+        anyio.run(eng.detect, png_bytes(IMAGE), None, None)
+
+
+def test_a_cancelled_request_runs_nothing() -> None:
+    a = served("a", pose())
+    eng, _ = engine(a)
+    deadline = Deadline(None)
+    deadline.cancel(ClientGoneError("gone"))
+    with pytest.raises(ClientGoneError):
+        anyio.run(eng.pose, png_bytes(IMAGE), PoseQuery(), deadline)
+    assert a.estimator.calls == []
+
+
+def test_a_deadline_passed_is_counted_and_raised() -> None:
+    class Slow(FakeEstimator):
+        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+            assert cancel is not None
+            time.sleep(0.05)
+            cancel()
+            raise AssertionError("not reached")
+
+    a = served("a")
+    a.estimator = Slow([], [], Timings())
+    eng, metrics = engine(a)
+    with pytest.raises(DeadlineExceededError):
+        anyio.run(eng.pose, png_bytes(IMAGE), PoseQuery(), Deadline(0.01))
+    assert metrics.registry.get_sample_value("patchpose_cancelled_total", {"reason": "deadline"}) == 1
+
+
+def test_one_objects_failure_stops_the_others() -> None:
+    stopped = threading.Event()
+
+    class Failing(FakeEstimator):
+        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+            time.sleep(0.05)
+            raise InvalidFieldError("bad", field="x")
+
+    class Patient(FakeEstimator):
+        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+            assert cancel is not None
+            for _ in range(1000):  # at most 10 s
+                try:
+                    cancel()
+                except RequestCancelledError:
+                    stopped.set()
+                    raise
+                time.sleep(0.01)
+            raise AssertionError("never cancelled")
+
+    a, b = served("a"), served("b")
+    a.estimator, b.estimator = Failing([], [], Timings()), Patient([], [], Timings())
+    eng, _ = engine(a, b)
+    with pytest.raises(InvalidFieldError, match="bad"):  # the failure itself, not the cancellation it caused
+        anyio.run(eng.pose, png_bytes(IMAGE), PoseQuery())
+    assert stopped.is_set()

@@ -61,3 +61,17 @@ def test_container_and_manifests_use_the_real_start_command_and_health_paths() -
     service = (REPO / "deploy" / "k8s" / "service.yaml").read_text()
     assert "targetPort: http" in service
     assert "name: http" in deployment
+
+
+def test_the_drain_fits_in_the_deployments_grace_period() -> None:
+    """preStop's sleep, then the drain (the manifest's, and the setting's default), inside the grace period."""
+    import re
+
+    from service.settings import Settings
+
+    deployment = (REPO / "deploy" / "k8s" / "deployment.yaml").read_text()
+    grace = int(re.search(r"terminationGracePeriodSeconds: (\d+)", deployment).group(1))  # type: ignore[union-attr]
+    pre_stop = int(re.search(r'command: \["sleep", "(\d+)"\]', deployment).group(1))  # type: ignore[union-attr]
+    drain = float(re.search(r'PATCHPOSE_DRAIN_TIMEOUT_S\n\s+value: "([\d.]+)"', deployment).group(1))  # type: ignore[union-attr]
+    assert pre_stop + drain < grace
+    assert pre_stop + Settings.model_fields["drain_timeout_s"].default < grace

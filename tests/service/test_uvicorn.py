@@ -174,6 +174,6 @@ def test_async_client(server: Server, image: NDArray[np.uint8]) -> None:
 
 def test_graceful_shutdown_on_sigterm(server: Server) -> None:
     server.process.send_signal(signal.SIGTERM)
-    # uvicorn shuts down (lifespan included), then re-raises the signal it caught
-    assert server.process.wait(30) in (0, -signal.SIGTERM)
+    # nothing in flight: the drain ends at once, the lifespan stops the models, the process exits 0
+    assert server.process.wait(30) == 0
     assert "Traceback" not in server.log.read_text()

@@ -206,3 +206,37 @@ def test_invalid_configuration_and_inputs_are_rejected() -> None:
         est.estimate(np.zeros((H, W), np.uint8))
     with pytest.raises(ValueError, match="uint8"):
         est.detect(np.zeros((H, W, 3), np.float32))  # type: ignore[arg-type]
+
+
+class StopError(Exception):
+    """What the test's cancellation hook raises."""
+
+
+@pytest.mark.parametrize(("allowed", "patches", "refined"), [(0, 0, 0), (1, 1200, 0), (2, 1264, 0), (3, 1264, 1)])
+def test_the_cancel_hook_runs_before_each_stage_and_ends_the_call(
+    pose: tuple[NDArray, NDArray], allowed: int, patches: int, refined: int
+) -> None:
+    """``cancel`` is called before detection, each region's pose and each refinement; what it raises ends the call
+    there (no further patch reaches the network, no refinement runs)."""
+    meta = linemod_meta()
+    R, t = pose
+    oracle = Oracle(meta, R, t)
+    est = PoseEstimator(meta, oracle, PipelineConfig(refine=True), box_mesh(meta))
+    refine, refinements = est.refiner, []
+    assert refine is not None
+    est.refiner = lambda *a: refinements.append(1) or refine(*a)  # type: ignore[assignment,func-returns-value]
+    checks: list[int] = []
+
+    def cancel() -> None:
+        checks.append(1)
+        if len(checks) > allowed:
+            raise StopError
+
+    if allowed < 3:
+        with pytest.raises(StopError):
+            est.estimate(coordinate_image(), seed=0, cancel=cancel)
+    else:
+        assert len(est.estimate(coordinate_image(), seed=0, cancel=cancel)[0]) == 1
+    assert sum(oracle.calls) == patches  # 40 x 30 windows, then the region's 64 patches
+    assert len(refinements) == refined
+    assert len(checks) == min(allowed + 1, 3)
