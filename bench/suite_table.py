@@ -1,8 +1,10 @@
 """Markdown tables of `patchpose eval` runs over the occlusion suite: one row per object and occluder kind.
 
 Reads ``ROOT/<object>/<kind>_<bin>/metrics.json`` (the layout of the loop in ``docs/benchmark.md``) and prints,
-per metric (2D < 5 px, AD{D|I} < 10 %), the rate per occlusion bin and the fraction of the unoccluded rate kept
-at 40-60 % (the benchmark issue's target: at least 0.8)::
+per metric (2D < 5 px, AD{D|I} < 10 %, BOP 2019's AR and the paper's AUC ADD(-S)), the rate per occlusion bin and
+the fraction of the unoccluded rate kept at 40-60 % (the benchmark issue's target: at least 0.8), then one table
+of ``2D / AD{D|I} / AR`` cells, and per object the metrics pooled over the occluder kinds (a metric an
+evaluation lacks, such as AR of a run without depth or from before it existed, reads "-")::
 
     python bench/suite_table.py runs/suite_preview_v3 --objects box duck can
 
@@ -27,17 +29,22 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from training import metrics
-from training.eval.report import HEADLINE_RATES, METRICS_FILE
+from training.eval.report import BOP19_LABELS, HEADLINE_RATES, METRICS_FILE
 from training.suite import KINDS, SUITE_BINS
 
 METRICS = HEADLINE_RATES
+"""The metrics the method comparison (wins, plot) is judged on."""
+TABLE_METRICS = {**HEADLINE_RATES, **BOP19_LABELS}
+"""The metrics tabulated: the headline rates, AR and the AUC ADD(-S)."""
+CELL_METRICS = ("proj_2d_5px", "add_adi_10pct", "ar")
+"""The metrics of the combined table's ``a / b / c`` cells."""
 RETAINED_BIN = "40-60"
 
 
 def rate(root: Path, obj: str, kind: str, bin_name: str, metric: str) -> float | None:
-    """``metric`` of the evaluation ``root/obj/kind_bin`` (``None`` when it has no instance)."""
+    """``metric`` of the evaluation ``root/obj/kind_bin`` (``None`` when it has no instance or lacks the metric)."""
     path = root / obj / f"{kind}_{bin_name}" / METRICS_FILE
-    value: float | None = json.loads(path.read_text())["overall"]["summary"][metric]
+    value: float | None = json.loads(path.read_text())["overall"]["summary"].get(metric)
     return value
 
 
@@ -59,6 +66,20 @@ def table(root: Path, objects: Sequence[str], kinds: Sequence[str], bins: Sequen
             rates = {b: rate(root, obj, kind, b, metric) for b in bins}
             cells = " | ".join(_fmt(v) for v in rates.values())
             lines.append(f"| {obj} | {kind} | {cells} | {_fmt(retained(rates))} |")
+    return "\n".join(lines) + "\n"
+
+
+def combined_table(
+    root: Path, objects: Sequence[str], kinds: Sequence[str], bins: Sequence[str], metrics: Sequence[str]
+) -> str:
+    """One Markdown table of ``a / b / ...`` cells, one value per metric of ``metrics``; "kept" of the first."""
+    head = "| object | occluders | " + " | ".join(f"{b} %" for b in bins) + " | kept at 40-60 % |"
+    lines = [head, "|---|---|" + "---:|" * (len(bins) + 1)]
+    for obj in objects:
+        for kind in kinds:
+            cells = [" / ".join(_fmt(rate(root, obj, kind, b, m)) for m in metrics) for b in bins]
+            first = {b: rate(root, obj, kind, b, metrics[0]) for b in bins}
+            lines.append(f"| {obj} | {kind} | " + " | ".join(cells) + f" | {_fmt(retained(first))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -191,17 +212,20 @@ def main(argv: Sequence[str]) -> int:
         p.error("--labels needs one distinct name per root")
     roots = dict(zip(labels, args.roots, strict=True))
     try:
-        for metric, title in METRICS.items():
+        for metric, title in TABLE_METRICS.items():
             body = (
                 table(args.roots[0], args.objects, args.kinds, args.bins, metric)
                 if len(roots) == 1
                 else comparison_table(roots, args.objects, args.kinds, args.bins, metric)
             )
             print(f"{title}\n\n{body}")
+        if len(roots) == 1:
+            cells = combined_table(args.roots[0], args.objects, args.kinds, args.bins, CELL_METRICS)
+            print(" / ".join(TABLE_METRICS[m] for m in CELL_METRICS) + f"\n\n{cells}")
+        for metric, title in TABLE_METRICS.items():
+            pooled = summary_table(roots, args.objects, args.kinds, args.bins, metric)
+            print(f"{title}, pooled over the occluder kinds\n\n{pooled}")
         if len(roots) > 1:
-            for metric, title in METRICS.items():
-                pooled = summary_table(roots, args.objects, args.kinds, args.bins, metric)
-                print(f"{title}, pooled over the occluder kinds\n\n{pooled}")
             print(wins_table(roots, args.objects, args.kinds, args.bins))
             if args.plot is not None:
                 print(f"wrote {plot(roots, args.objects, args.kinds, args.bins, args.plot)}")

@@ -8,11 +8,15 @@ Formulas follow the paper's supplementary section 1.1 and the BOP toolkit (``bop
 * ADI / ADD-S (eq. 3):  ``mean_{x1} min_{x2} || Rt·x1 - R̂t̂·x2 ||``  in mm (closest model point, for
   symmetric objects).
 
+BOP 2019's MSSD, MSPD and VSD and their average recalls are in :mod:`training.bop19`.
+
 Aggregates work on arrays of per-instance errors in which a **missing pose is ``np.inf``**, so it counts
 as a failure at every threshold. Accuracy at a threshold is the fraction of errors *strictly* below it
 (``2D < 5 px``, ``AD{D|I} < 10 % of the diameter``).
 
-The area under the accuracy-threshold curve (PoseCNN / YCB-Video style, ADD-S with thresholds 0-10 cm) is
+The area under the accuracy-threshold curve (PoseCNN / YCB-Video style, thresholds 0-10 cm) comes in two
+flavours: of ADD-S for every object (:func:`auc_adds`), and of ADD(-S), ADD for a non-symmetric object and ADD-S
+for a symmetric one (:func:`auc_add_adi`, the "AUC" of PoseCNN's and PVNet's YCB-Video tables). Either is
 the exact integral of the step curve ``acc(τ)`` over ``[0, τ_max]`` divided by ``τ_max``, i.e.
 ``mean_i max(0, 1 - e_i / τ_max)``. A perfect method (all errors 0) scores 1.0, a method whose errors are all
 ``>= τ_max`` (or missing) scores 0.0. (The YCB-Video toolbox's ``VOCap`` integrates the same curve with a
@@ -182,6 +186,12 @@ def auc(errors: ArrayLike, max_threshold: float) -> float:
 
 def auc_adds(errors_mm: ArrayLike, max_threshold_mm: float = AUC_ADDS_MAX_MM) -> float:
     """PoseCNN / YCB-Video AUC of ADD-S errors (N,) mm for thresholds 0-10 cm, in [0, 1] (perfect = 1.0)."""
+    return auc(errors_mm, max_threshold_mm)
+
+
+def auc_add_adi(errors_mm: ArrayLike, max_threshold_mm: float = AUC_ADDS_MAX_MM) -> float:
+    """PoseCNN / PVNet's YCB-Video AUC of ADD(-S) errors (N,) mm (:func:`adi_or_add`: ADI for a symmetric
+    object, ADD otherwise) for thresholds 0-10 cm, in [0, 1] (perfect = 1.0)."""
     return auc(errors_mm, max_threshold_mm)
 
 

@@ -24,9 +24,12 @@ Seeds: split (object, kind, bin) uses :func:`split_seed`, ``SEED_BASE + 10_000 *
 by the version, unique, and never one of the seeds of the training and old test sets
 (:data:`RESERVED_SEEDS`). As synth's, the bytes depend on the seeds only, not on ``--workers``.
 
+``--depth`` also writes every split's ``depth/`` (synth's ``--depth``, what BOP 2019's VSD needs); the colour
+images, masks and annotations are the same bytes with or without it, so it is no new version.
+
 Example (the version 1 suite, ~3000 images)::
 
-    patchpose suite --out data/suite_v1 --workers 2
+    patchpose suite --out data/suite_v1 --workers 2 --depth
 """
 
 from __future__ import annotations
@@ -87,9 +90,11 @@ class SuiteScene:
     max_distractors: int = MAX_DISTRACTORS
     png_compression: int = 1
     images_per_scene: int = 1000
+    depth: bool = False
+    """Also write ``depth/`` (synth's ``--depth``); the other files do not change."""
 
     @staticmethod
-    def scaled(scale: float, distance_mm: tuple[float, float]) -> SuiteScene:
+    def scaled(scale: float, distance_mm: tuple[float, float], depth: bool = False) -> SuiteScene:
         """The default 640x480 LineMOD camera with image size and intrinsics times ``scale`` (previews, tests)."""
         fx, fy, cx, cy = LINEMOD_INTRINSICS
         return SuiteScene(
@@ -97,6 +102,7 @@ class SuiteScene:
             height=round(480 * scale),
             intrinsics=(fx * scale, fy * scale, cx * scale, cy * scale),
             distance_mm=distance_mm,
+            depth=depth,
         )
 
     def synth_options(self) -> list[str]:
@@ -116,7 +122,8 @@ class SuiteScene:
             "--png-compression": self.png_compression,
             "--images-per-scene": self.images_per_scene,
         }
-        return [f"{k}={v}" for k, v in values.items()]  # "=": a range may start with "-"
+        options = [f"{k}={v}" for k, v in values.items()]  # "=": a range may start with "-"
+        return [*options, "--depth"] if self.depth else options
 
 
 @dataclass(frozen=True)
@@ -305,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--distance", type=synth.parse_range, default=SuiteScene.distance_mm, help="|t_m2c| range MIN-MAX mm"
     )
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--depth", action="store_true", help="also write depth/ (for VSD); the other files are the same")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
@@ -314,6 +322,7 @@ def resolved_command(args: argparse.Namespace) -> str:
     argv = ["patchpose", "suite", "--objects", *args.objects, "--kinds", *args.kinds, "--bins", *args.bins]
     argv += ["--images-per-bin", str(args.images_per_bin), "--out", str(args.out), "--scale", repr(args.scale)]
     argv += ["--distance", _range(args.distance), "--workers", str(args.workers)]
+    argv += ["--depth"] if args.depth else []
     return shlex.join([*argv, "--quiet"] if args.quiet else argv)
 
 
@@ -323,7 +332,7 @@ def main(argv: Sequence[str]) -> int:
         if args.scale <= 0:
             raise SuiteError(f"--scale must be positive, got {args.scale}")
         splits = plan(args.objects, args.kinds, args.bins, args.images_per_bin)
-        scene = SuiteScene.scaled(args.scale, args.distance)
+        scene = SuiteScene.scaled(args.scale, args.distance, args.depth)
         start = time.perf_counter()
         generate_suite(args.out, splits, scene, args.workers, args.quiet, resolved_command(args))
     except (SuiteError, synth.SynthError, MeshError) as exc:

@@ -77,3 +77,29 @@ def test_summary_pools_the_occluder_kinds_and_the_occluded_bins(tmp_path: Path) 
     write(light, "can", "shapes", "20-40", 0.6, 0.1)
     table = bench.summary_table({"ours": light}, ["can"], ["shapes"], ["0", "20-40"], "proj_2d_5px")
     assert table.splitlines()[2] == "| can | ours | 0.80 | 0.60 | - | - |"
+
+
+def test_ar_and_the_add_s_auc_get_tables_and_a_combined_cell(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bench = load_script("suite_table")
+    for b, (px, add, ar) in {"0": (0.9, 0.8, 0.7), "40-60": (0.45, 0.3, 0.35)}.items():
+        d = tmp_path / "can" / f"objects_{b}"
+        d.mkdir(parents=True)
+        summary = {"proj_2d_5px": px, "add_adi_10pct": add, "ar": ar, "auc_add_adi_10cm": ar + 0.1}
+        (d / "metrics.json").write_text(json.dumps({"overall": {"summary": summary}}))
+    cells = bench.combined_table(tmp_path, ["can"], ["objects"], ["0", "40-60"], bench.CELL_METRICS).splitlines()
+    assert cells[0] == "| object | occluders | 0 % | 40-60 % | kept at 40-60 % |"
+    assert cells[2] == "| can | objects | 0.90 / 0.80 / 0.70 | 0.45 / 0.30 / 0.35 | 0.50 |"  # kept: of 2D
+    ar = bench.table(tmp_path, ["can"], ["objects"], ["0", "40-60"], "ar").splitlines()
+    assert ar[2] == "| can | objects | 0.70 | 0.35 | 0.50 |"
+    assert bench.main([str(tmp_path), "--objects", "can", "--kinds", "objects", "--bins", "0", "40-60"]) == 0
+    out = capsys.readouterr().out
+    assert "AUC ADD(-S) (0-10 cm)\n\n| object | occluders | 0 % | 40-60 % | kept at 40-60 % |" in out
+    assert "| can | objects | 0.80 | 0.45 | 0.56 |" in out
+    assert "2D < 5 px / AD{D|I} < 10 % / AR\n" in out
+    assert "AR, pooled over the occluder kinds" in out
+    # an evaluation from before AR (or without depth) reads "-"
+    old = tmp_path / "old"
+    write(old, "can", "objects", "0", 0.9, 0.8)
+    assert bench.table(old, ["can"], ["objects"], ["0"], "ar").splitlines()[2] == "| can | objects | - | - |"

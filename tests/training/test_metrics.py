@@ -159,6 +159,10 @@ def test_auc_of_known_error_lists() -> None:
     # errors 0, 50 mm and a missing pose over 0-100 mm: (1 + 0.5 + 0) / 3
     assert auc_adds([0.0, 50.0, np.inf]) == pytest.approx(0.5)
     assert auc([2.0, 6.0], max_threshold=8.0) == pytest.approx((0.75 + 0.25) / 2)
+    # the paper's ADD(-S) AUC is the same integral of the AD{D|I} errors (ADD, or ADI when symmetric)
+    add_or_adi = [adi_or_add(s, np.eye(3), [d, 0.0, 0.0], np.eye(3), np.zeros(3), [[0.0, 0.0, 0.0]]) for s, d in
+                  ((False, 20.0), (True, 60.0))]  # fmt: skip
+    assert metrics.auc_add_adi(add_or_adi) == pytest.approx((0.8 + 0.4) / 2)
 
 
 def test_auc_is_the_area_under_the_accuracy_curve() -> None:

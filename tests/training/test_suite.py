@@ -76,6 +76,24 @@ def test_tiny_suite_reads_back_in_its_bins_and_repeats(tmp_path: Path) -> None:
     assert _digest(tmp_path / "a" / "duck") == _digest(tmp_path / "b" / "duck")
 
 
+def test_depth_adds_depth_images_and_changes_no_other_file(tmp_path: Path) -> None:
+    one = ["--objects", "duck", "--kinds", "objects", "--bins", "40-60", "--images-per-bin", "2", *SMALL]
+    assert main([*one, "--out", str(tmp_path / "plain")]) == 0
+    assert main([*one, "--out", str(tmp_path / "deep"), "--depth"]) == 0
+    plain, deep = _digest(tmp_path / "plain" / "duck"), _digest(tmp_path / "deep" / "duck")
+    depth_files = {k for k in deep if "/depth/" in k}
+    assert len(depth_files) == 2
+    assert {k: v for k, v in deep.items() if k not in depth_files} == plain
+    m = json.loads((tmp_path / "deep" / MANIFEST_FILE).read_text())
+    assert m["scene"]["depth"] is True
+    assert "--depth" in shlex.split(m["command"])
+    assert "--depth" in shlex.split(m["splits"][0]["synth_command"])
+    ds = BopDataset(tmp_path / "deep" / "duck", "test_objects_40-60")
+    depth = ds.depth_mm(ds.frames()[0])
+    assert depth.shape == (120, 160)
+    assert 0.0 < depth[depth > 0].min() < 450.0  # the object 300-450 mm away, occluders in front of it
+
+
 def test_bad_arguments_are_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--objects", "teapot", "--out", str(tmp_path)]) == 2
     assert main(["--bins", "80-100", "--out", str(tmp_path)]) == 2

@@ -8,9 +8,12 @@ For every model ``models/<name>/model.onnx`` a :class:`service.pipeline.estimato
 :meth:`service.model.OnnxModel.predict`, exactly as the service does (:mod:`training.eval.estimators`), and run
 on every frame of the split that shows the model's object (``meta.obj_id``), with the frame's ``K`` and
 detection in the loop (or, for ablations, the ground-truth region; :mod:`training.eval.run`). Errors come from
-:mod:`training.metrics` with the model points of the dataset's ``models/obj_XXXXXX.ply`` (not the ONNX
-metadata) and the dataset's diameter; the 3D metric is ADI for a model whose metadata ``symmetry`` is not
-``"none"``, ADD otherwise (:mod:`training.eval.scoring`).
+:mod:`training.metrics` and :mod:`training.bop19` with every vertex of the dataset's ``models/obj_XXXXXX.ply``
+(not the ONNX metadata; ``--max-model-points N`` samples N of them) and the dataset's diameter; the 3D metric is
+ADI for a model whose metadata ``symmetry`` is not ``"none"``, ADD otherwise (:mod:`training.eval.scoring`). The
+BOP 2019 errors (MSSD, MSPD, VSD) use the symmetries of the dataset's ``models_info``; VSD renders the model's
+depth at both poses (headless EGL) and needs the split's depth images (``patchpose synth --depth``): without them
+VSD and AR are null, and ``--no-vsd`` skips it.
 
 Unit of evaluation: one ground-truth instance. With detection in the loop the estimator is asked for as
 many poses as the frame has instances of the object (one in LineMOD, LM-O, YCB-V) and the poses are
@@ -19,20 +22,22 @@ error; an instance left without a pose is a failure (infinite error) at every th
 
 Outputs in ``OUT_DIR``:
 
-* ``results.csv``: BOP results format, one row per returned pose, ``scene_id,im_id,obj_id,score,R,t,time``
-  with ``R`` as 9 space-separated row-major values, ``t`` as 3 space-separated values in mm and ``time``
-  the wall time in seconds of the estimator call for that object in that image (``-1`` when unknown;
-  :mod:`training.eval.results_csv`).
+* ``results.csv``: BOP results format as the BOP toolkit reads it, one row per returned pose,
+  ``scene_id,im_id,obj_id,score,R,t,time`` with ``R`` as 9 space-separated row-major values, ``t`` as 3
+  space-separated values in mm and ``time`` the image's run time in seconds, the sum of every estimator call on
+  the image (all objects), the same on each of its rows (:mod:`training.eval.results_csv`). For the toolkit's
+  scripts name it ``METHOD_DATASET-SPLIT.csv``.
 * ``metrics.json``: per object and overall (pooled over instances), the summary of
-  :func:`training.eval.stats.summarise` and the same broken down by occlusion (``1 - visib_fract``) bins
+  :func:`training.eval.stats.summarise` (the paper's rates, AUC ADD(-S) and AUC ADD-S, BOP 2019's AR, AR_VSD,
+  AR_MSSD, AR_MSPD) and the same broken down by occlusion (``1 - visib_fract``) bins
   :data:`training.eval.stats.OCCLUSION_BINS`. Rates are fractions in [0, 1]; mean / median errors are over the
   instances that received a pose. Under ``calibration`` (per object and overall; ``None`` without any pose) how
   well the pose score predicts correctness (:func:`training.eval.calibration.calibration`). Under
   ``environment`` the machine it ran on (:func:`training.environment.describe`: library versions, CPU,
   instruction sets): the poses are deterministic on one machine, not across machines.
-* ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S 0-100 mm), per
-  object and overall, and under ``by_occlusion`` the same per occlusion bin (``None`` for an empty bin);
-  ``--plots`` draws them (:mod:`training.plots`).
+* ``curves.json``: accuracy-threshold curves (2D 0-50 px, AD{D|I} 0-0.5 x diameter, ADD-S and ADD(-S) 0-100 mm)
+  and the BOP 2019 recalls at each of their thresholds, per object and overall, and under ``by_occlusion`` the
+  same per occlusion bin (``None`` for an empty bin); ``--plots`` draws them (:mod:`training.plots`).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from training.eval.config import SAMPLINGS, EvalConfig
 from training.eval.errors import EvaluationError
@@ -62,7 +68,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--limit", type=int, default=None, help="at most N frames per object")
     p.add_argument("--gt-region", action="store_true", help="skip detection: use the ground-truth region")
-    p.add_argument("--max-model-points", type=int, default=2000)
+    p.add_argument(
+        "--max-model-points", type=int, default=None, metavar="N",
+        help="sample N of the model's vertices (seed 0) for the point-based errors (default: every vertex, "
+        "as the BOP toolkit)",
+    )  # fmt: skip
+    p.add_argument("--no-vsd", action="store_true", help="skip BOP 2019's VSD (its depth renders): VSD and AR null")
     p.add_argument(
         "--aggregation",
         default="mean",
@@ -107,6 +118,7 @@ def main(argv: list[str]) -> int:
         limit=args.limit,
         gt_region=args.gt_region,
         max_model_points=args.max_model_points,
+        vsd=not args.no_vsd,
         pipeline=args.pipeline,
         rules=ResearchRules(
             aggregation=args.aggregation,
@@ -126,9 +138,20 @@ def main(argv: list[str]) -> int:
         from training.plots import write_eval_plots  # matplotlib only when asked for
 
         write_eval_plots(args.out)
-    o = report["overall"]["summary"]
-    print(
-        f"{o['n_instances']} instances: 2D-5px {o['proj_2d_5px']}, AD{{D|I}}-10% {o['add_adi_10pct']}, "
-        f"AUC ADD-S {o['auc_adds_10cm']}; wrote {args.out}"
-    )
+    print(f"{summary_line(report['overall']['summary'])}; wrote {args.out}")
     return 0
+
+
+def _fmt(v: float | None) -> str:
+    return "null" if v is None else f"{v:.3f}"
+
+
+def summary_line(o: dict[str, Any]) -> str:
+    """The line ``patchpose eval`` prints of a summary (:func:`training.eval.stats.summarise`)."""
+    ar = f"AR {_fmt(o['ar'])} (VSD {_fmt(o['ar_vsd'])}, MSSD {_fmt(o['ar_mssd'])}, MSPD {_fmt(o['ar_mspd'])})"
+    if o["ar_vsd"] is None and o["n_instances"]:
+        ar += " [no VSD: the split has no depth, or --no-vsd]"
+    return (
+        f"{o['n_instances']} instances: 2D-5px {_fmt(o['proj_2d_5px'])}, AD{{D|I}}-10% {_fmt(o['add_adi_10pct'])}, "
+        f"AUC ADD(-S) {_fmt(o['auc_add_adi_10cm'])}, AUC ADD-S {_fmt(o['auc_adds_10cm'])}, {ar}"
+    )

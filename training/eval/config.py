@@ -26,7 +26,11 @@ class EvalConfig:
     """Evaluate at most this many frames per object (the first ones in (scene, image) order)."""
     gt_region: bool = False
     """Skip detection and sample patches in the ground-truth region (ablation)."""
-    max_model_points: int = 2000
+    max_model_points: int | None = None
+    """The point-based errors' model points: every vertex of the dataset's model (``None``, the BOP toolkit's), or
+    a deterministic sample of at most this many (:func:`training.eval.scoring.model_points`)."""
+    vsd: bool = True
+    """Compute BOP 2019's VSD (and so AR) on the frames with a depth image; ``False`` skips its depth renders."""
     pipeline: PipelineConfig = PAPER
     """The pipeline every patch network runs (``patchpose eval --preset``; less what a model cannot run)."""
     rules: ResearchRules = field(default_factory=ResearchRules)

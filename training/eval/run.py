@@ -3,13 +3,16 @@
 Each model's estimator (:mod:`training.eval.estimators`) gets the frame's ``K`` and detection in the loop (or,
 for ablations, the ground-truth region, :attr:`training.eval.config.EvalConfig.gt_region`). With detection in
 the loop it is asked for as many poses as the frame has instances of the object (one in LineMOD, LM-O, YCB-V),
-which are then matched to the instances and scored (:mod:`training.eval.scoring`).
+which are then matched to the instances and scored (:mod:`training.eval.scoring`; VSD on depth renders,
+:mod:`training.eval.vsd`). The results' ``time`` of an image is the sum of every estimator call on it, all models
+together (the BOP convention: one run time per image, :mod:`training.eval.results_csv`).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -31,7 +34,9 @@ from training.eval.report import Evaluation, assemble_evaluation, write_evaluati
 from training.eval.results_csv import ResultRow
 from training.eval.scoring import (
     IDENTITY,
+    Bop19Frame,
     InstanceResult,
+    bop_symmetries,
     gt_region,
     is_visible,
     match_poses,
@@ -39,6 +44,7 @@ from training.eval.scoring import (
     score_instance,
     symmetry_transforms,
 )
+from training.eval.vsd import DepthRenderer
 from training.research.sampling import GivenCentres, mask_centres
 
 
@@ -80,15 +86,22 @@ def evaluate_frame(
     config: EvalConfig,
     transforms: NDArray[np.float64] = IDENTITY,
     mask_visib: Callable[[int], NDArray[np.bool_]] | None = None,
-) -> tuple[list[InstanceResult], list[ResultRow]]:
+    bop: Bop19Frame | None = None,
+) -> tuple[list[InstanceResult], list[ResultRow], float]:
     """Run ``model`` on one frame and score every instance of its object in it.
 
     With ``config.gt_region`` each instance gets its own call on its region; an instance without visible
     pixels then has no region and is a failure without a call. ``config.sampling == "mask"`` needs
     ``mask_visib``, which loads the visible mask (H, W) of instance ``k`` of ``frame.instances`` (asked only
     for the visible instances of the model's object); an instance whose mask holds no lattice point inside
-    its region is then a failure without a call.
+    its region is then a failure without a call. ``bop``: the frame's inputs of the BOP 2019 errors (default:
+    no symmetry, the image's width, no VSD).
+
+    Returns:
+        The instance results, the results rows (``time_s``: the sum of this model's calls on the frame) and
+        that sum in seconds (0 without a call).
     """
+    bop = bop or Bop19Frame(image_width_px=int(image_rgb.shape[1]))
     mine = [k for k, inst in enumerate(frame.instances) if inst.obj_id == model.meta.obj_id]
     instances = [frame.instances[k] for k in mine]
     seed = frame_seed(config.seed, frame)
@@ -109,9 +122,10 @@ def evaluate_frame(
             if region is not None and oracle and mask_visib is not None:
                 centres = oracle_centres(model, mask_visib(k), region, config.num_patches, [seed, k])
             if region is None or (oracle and centres is None):
-                results.append(score_instance(model, frame, inst, None, pts, diameter_mm, None, None))
+                results.append(score_instance(model, frame, inst, None, pts, diameter_mm, None, None, bop=bop))
             else:
                 calls.append(([inst], region, 1, centres))
+    total_s = 0.0
     for targets, region, max_instances, centres in calls:
         estimate = (
             model.estimator.estimate
@@ -128,15 +142,15 @@ def evaluate_frame(
             max_instances=max_instances,
         )
         elapsed = time.perf_counter() - start
-        rows += [
-            ResultRow(frame.scene_id, frame.im_id, model.meta.obj_id, p.score, p.R_m2c, p.t_m2c, elapsed) for p in poses
-        ]
+        total_s += elapsed
+        obj_id = model.meta.obj_id
+        rows += [ResultRow(frame.scene_id, frame.im_id, obj_id, p.score, p.R_m2c, p.t_m2c, 0.0) for p in poses]
         assigned = match_poses(poses, targets, model.symmetric, pts)
         results += [
-            score_instance(model, frame, inst, pose, pts, diameter_mm, elapsed, timings, transforms)
+            score_instance(model, frame, inst, pose, pts, diameter_mm, elapsed, timings, transforms, bop)
             for inst, pose in zip(targets, assigned, strict=True)
         ]
-    return results, rows
+    return results, [replace(r, time_s=total_s) for r in rows], total_s
 
 
 def oracle_centres(
@@ -158,7 +172,11 @@ def oracle_centres(
 
 
 def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: EvalConfig) -> Evaluation:
-    """Run every model on the frames of ``dataset`` that show its object and score the poses."""
+    """Run every model on the frames of ``dataset`` that show its object and score the poses.
+
+    Every results row of an image carries the image's run time: the sum of all models' estimator calls on it.
+    With ``config.vsd`` the frames with a depth image get VSD errors (depth renders, :mod:`training.eval.vsd`).
+    """
     if not models:
         raise EvaluationError("no models to evaluate")
     if config.sampling not in SAMPLINGS:
@@ -181,6 +199,28 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
             )
     pts = {m.meta.obj_id: model_points(dataset.model_path(m.meta.obj_id), config.max_model_points) for m in models}
     symmetries = {m.meta.name: symmetry_transforms(dataset, m.meta.obj_id) if m.symmetric else IDENTITY for m in models}
+    bop_syms = {m.meta.obj_id: bop_symmetries(dataset, m.meta.obj_id) for m in models}
+    renderer = DepthRenderer(dataset) if config.vsd else None
+    try:
+        results, rows = _frame_loop(dataset, models, config, pts, symmetries, bop_syms, renderer)
+    finally:
+        if renderer is not None:
+            renderer.release()
+    counts = {obj_id: len(p) for obj_id, p in pts.items()}
+    return assemble_evaluation(dataset, models, config, results, rows, counts)
+
+
+def _frame_loop(
+    dataset: BopDataset,
+    models: Sequence[EvalModel],
+    config: EvalConfig,
+    pts: dict[int, NDArray[np.float64]],
+    symmetries: dict[str, NDArray[np.float64]],
+    bop_syms: dict[int, NDArray[np.float64]],
+    renderer: DepthRenderer | None,
+) -> tuple[list[InstanceResult], list[ResultRow]]:
+    """:func:`evaluate_models`'s loop over the frames: the instance results and the rows, each image's rows
+    carrying the sum of its calls."""
     all_frames = dataset.frames()
     frames_of = {
         m.meta.name: [f for f in all_frames if any(i.obj_id == m.meta.obj_id for i in f.instances)][: config.limit]
@@ -194,24 +234,33 @@ def evaluate_models(dataset: BopDataset, models: Sequence[EvalModel], config: Ev
     bar = tqdm(todo, desc=f"eval {config.split}", unit="img", disable=not config.progress)
     for key, frame in bar:
         image = dataset.rgb(frame)
+        image_rows: list[ResultRow] = []
+        image_s = 0.0
         for m in models:
             if key in wanted[m.meta.name]:
-                res, rws = evaluate_frame(
+                obj_id = m.meta.obj_id
+                diameter = dataset.models_info[obj_id].diameter_mm
+                vsd = None if renderer is None else renderer.frame_errors(frame, obj_id, diameter)
+                bop = Bop19Frame(bop_syms[obj_id], int(image.shape[1]), vsd)
+                res, rws, seconds = evaluate_frame(
                     m,
                     frame,
                     image,
-                    pts[m.meta.obj_id],
-                    dataset.models_info[m.meta.obj_id].diameter_mm,
+                    pts[obj_id],
+                    diameter,
                     config,
                     symmetries[m.meta.name],
                     partial(dataset.mask_visib, frame),
+                    bop,
                 )
                 results += res
-                rows += rws
+                image_rows += rws
+                image_s += seconds
                 n_posed += sum(r.pose is not None for r in res)
                 n_px5 += sum(r.proj_2d_px < metrics.PROJ_2D_THRESHOLD_PX for r in res)
+        rows += [replace(r, time_s=image_s) for r in image_rows]
         bar.set_postfix(poses=f"{n_posed}/{len(results)}", px5=f"{n_px5 / max(1, len(results)):.2f}")
-    return assemble_evaluation(dataset, models, config, results, rows)
+    return results, rows
 
 
 def evaluate_split(

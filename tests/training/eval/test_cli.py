@@ -13,7 +13,7 @@ import pytest
 from service.metadata import CornerNoise
 from service.pipeline.config import PipelineConfig
 from tests.onnx_fixture import MESH_FILE, build_fixture_model
-from tests.training.eval.tiny_bop import OBJ_ID
+from tests.training.eval.tiny_bop import OBJ_ID, write_tiny_bop
 from training.bop import BopDataset
 from training.eval.cli import main
 from training.eval.estimators import load_models
@@ -29,13 +29,20 @@ SUMMARY_KEYS = {
     "detection_rate",
     "proj_2d_5px",
     "add_adi_10pct",
+    "auc_add_adi_10cm",
     "auc_adds_10cm",
+    "ar",
+    "ar_vsd",
+    "ar_mssd",
+    "ar_mspd",
     "errors",
     "timing_ms",
 }
 
 
-def test_patchpose_eval_with_the_fixture_network_writes_bop_results(dataset: BopDataset, tmp_path: Path) -> None:
+def test_patchpose_eval_with_the_fixture_network_writes_bop_results(
+    dataset: BopDataset, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     build_fixture_model(tmp_path / "models")
     build_fixture_model(tmp_path / "models", name="other", obj_id=7)  # not in the dataset: left out by --objects
     out = tmp_path / "out"
@@ -70,12 +77,39 @@ def test_patchpose_eval_with_the_fixture_network_writes_bop_results(dataset: Bop
         np.testing.assert_allclose(R_m2c @ R_m2c.T, np.eye(3), atol=1e-6)
         assert len(t.split()) == 3
         assert float(time_s) > 0.0
+    # the paper's AUC ADD(-S) and AUC ADD-S, AR null without depth; every vertex of the model by default
+    assert metrics["config"]["max_model_points"] is None
+    assert metrics["config"]["model_points"] == "every vertex"
+    assert metrics["objects"]["fixture"]["model_points"] == 8
+    assert summary["ar"] is None
+    assert summary["ar_vsd"] is None
+    assert 0.0 <= summary["ar_mssd"] <= 1.0
+    assert "AUC ADD(-S)" in metrics["notes"]["auc_add_adi_10cm"]
+    line = capsys.readouterr().out
+    assert "AUC ADD(-S) " in line
+    assert "AR null (VSD null, MSSD " in line
 
     curves = json.loads((out / CURVES_FILE).read_text())
     for c in (curves["objects"]["fixture"], curves["overall"]):
         assert len(c["proj_2d"]["thresholds_px"]) == len(c["proj_2d"]["accuracy"])
         assert c["add_adi"]["thresholds_diameter"][-1] == pytest.approx(0.5)
         assert c["adds"]["thresholds_mm"][-1] == pytest.approx(100.0)
+
+
+def test_patchpose_eval_samples_model_points_and_skips_vsd_when_asked(tmp_path: Path) -> None:
+    deep = write_tiny_bop(tmp_path / "deep", with_depth=True)
+    build_fixture_model(tmp_path / "models")
+    argv = ["--dataset", str(deep.root), "--models", str(tmp_path / "models"), "--num-patches", "16", "--no-progress"]
+    assert main([*argv, "--out", str(tmp_path / "a")]) == 0
+    full = json.loads((tmp_path / "a" / METRICS_FILE).read_text())
+    assert full["config"]["vsd"] is True
+    assert full["overall"]["summary"]["ar"] is not None
+    assert main([*argv, "--out", str(tmp_path / "b"), "--no-vsd", "--max-model-points", "4"]) == 0
+    light = json.loads((tmp_path / "b" / METRICS_FILE).read_text())
+    assert (light["config"]["vsd"], light["config"]["max_model_points"]) == (False, 4)
+    assert light["config"]["model_points"] == "<= 4"
+    assert light["objects"]["fixture"]["model_points"] == 4
+    assert light["overall"]["summary"]["ar"] is None
 
 
 @pytest.mark.parametrize(("flags", "weighted"), [([], True), (["--no-weighted-pnp"], False)])

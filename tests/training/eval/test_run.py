@@ -31,6 +31,7 @@ from training.eval.errors import EvaluationError
 from training.eval.estimators import EvalModel
 from training.eval.run import evaluate_frame, evaluate_models, frame_seed, gt_region_poses, oracle_centres
 from training.eval.scoring import gt_region, model_points
+from training.eval.stats import RATE_KEYS
 
 
 def test_written_dataset_has_the_occlusions_asked_for(dataset: BopDataset) -> None:
@@ -44,7 +45,7 @@ def test_perfect_poses_score_100_percent(dataset: BopDataset) -> None:
     ev = evaluate_models(dataset, [oracle_model(dataset)], quiet())
     for summary in (ev.metrics["objects"]["fixture"]["summary"], ev.metrics["overall"]["summary"]):
         assert summary["n_instances"] == summary["n_images"] == summary["n_poses"] == 4
-        for key in ("pose_rate", "detection_rate", "proj_2d_5px", "add_adi_10pct", "auc_adds_10cm"):
+        for key in (*RATE_KEYS, "ar_mssd", "ar_mspd"):
             assert summary[key] == pytest.approx(1.0), key
         assert summary["errors"]["proj_2d_px"]["mean"] == pytest.approx(0.0, abs=1e-6)
         assert summary["errors"]["add_mm"]["median"] == pytest.approx(0.0, abs=1e-6)
@@ -55,7 +56,7 @@ def test_missing_pose_counts_as_failure(dataset: BopDataset) -> None:
     ev = evaluate_models(dataset, [oracle_model(dataset, missing={2})], quiet())
     s = ev.metrics["overall"]["summary"]
     assert (s["n_instances"], s["n_poses"], len(ev.rows)) == (4, 3, 3)
-    for key in ("pose_rate", "detection_rate", "proj_2d_5px", "add_adi_10pct", "auc_adds_10cm"):
+    for key in (*RATE_KEYS, "ar_mssd", "ar_mspd"):
         assert s[key] == pytest.approx(0.75), key
     assert s["errors"]["add_mm"]["mean"] == pytest.approx(0.0, abs=1e-6)  # over the posed instances
     missed = next(r for r in ev.results if r.im_id == 2)
@@ -99,8 +100,10 @@ def test_gt_region_mode_counts_an_invisible_instance_as_failure_without_a_call(d
     hidden = replace(seen.instances[0], visib_fract=0.0, bbox_visib=EMPTY_BBOX)
     frame = replace(seen, im_id=99, instances=(hidden,))
     pts = model_points(dataset.model_path(OBJ_ID), 100)
-    results, rows = evaluate_frame(model, frame, np.zeros((H, W, 3), np.uint8), pts, 130.0, quiet(gt_region=True))
-    assert rows == []
+    results, rows, seconds = evaluate_frame(
+        model, frame, np.zeros((H, W, 3), np.uint8), pts, 130.0, quiet(gt_region=True)
+    )
+    assert (rows, seconds) == ([], 0.0)
     assert [(r.pose, r.detected, r.proj_2d_px, r.time_s) for r in results] == [(None, False, np.inf, None)]
     assert isinstance(model.estimator, OracleEstimator)
     assert model.estimator.calls == []

@@ -30,6 +30,14 @@ def test_symmetric_object_is_scored_with_adi(dataset: BopDataset) -> None:
     assert s_none["add_adi_10pct"] == pytest.approx(0.0)
     assert s_none["errors"]["add_mm"]["mean"] > 50.0
     assert s_sym["auc_adds_10cm"] == s_none["auc_adds_10cm"] == pytest.approx(1.0)  # ADD-S ignores symmetry flags
+    # the paper's AUC ADD(-S) takes ADD for the model without symmetry (every corner 122 mm off: 0) and ADI for
+    # the symmetric one (perfect)
+    assert s_sym["auc_add_adi_10cm"] == pytest.approx(1.0)
+    assert s_none["auc_add_adi_10cm"] == pytest.approx(max(0.0, 1.0 - s_none["errors"]["add_mm"]["mean"] / 100.0))
+    assert s_none["auc_add_adi_10cm"] == pytest.approx(0.0)
+    # MSSD and MSPD follow the models_info symmetry whatever the model's metadata says
+    assert s_sym["ar_mssd"] == s_none["ar_mssd"] == pytest.approx(1.0)
+    assert s_sym["ar_mspd"] == s_none["ar_mspd"] == pytest.approx(1.0)
     # 2D, rotation and translation errors are against the closest symmetric ground truth: exact here
     assert s_sym["proj_2d_5px"] == pytest.approx(1.0)
     assert s_sym["errors"]["proj_2d_px"]["mean"] == pytest.approx(0.0, abs=1e-6)
@@ -62,6 +70,10 @@ def test_model_points_are_subsampled_deterministically(tmp_path: Path) -> None:
     np.testing.assert_array_equal(a, model_points(path, 500))
     np.testing.assert_allclose(np.linalg.norm(a, axis=1), 50.0, rtol=1e-4)
     assert len(model_points(path, 10**6)) == 2562
+    every = model_points(path)  # the default: every vertex, in file order (the BOP toolkit's model points)
+    np.testing.assert_array_equal(every, np.asarray(trimesh.load(str(path), process=False).vertices))
+    with pytest.raises(ValueError, match="max_points"):
+        model_points(path, 0)
 
 
 def test_corner_match_measures_against_the_closest_symmetric_ground_truth() -> None:

@@ -18,6 +18,7 @@ from service.pipeline.estimator import PoseEstimator
 from service.pipeline.timing import Timings
 from service.pipeline.types import PoseResult, Region
 from tests.onnx_fixture import (
+    BOX_FACES,
     BOX_HALF_EXTENTS_MM,
     FIXTURE_R_m2c,
     FIXTURE_t_m2c,
@@ -28,6 +29,8 @@ from tests.onnx_fixture import (
 from training.bop import BopDataset, BopWriter, Frame, FrameAnnotation, ObjectInfo, instance_from_masks
 from training.eval.config import EvalConfig
 from training.eval.estimators import EvalModel
+from training.mesh import mesh_from_arrays
+from training.render import Instance, Renderer
 
 W, H = 320, 240
 K = K_from_intrinsics(572.4114, 573.57043, 160.0, 120.0)
@@ -45,14 +48,31 @@ def box_silhouette(R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np
     return mask.astype(bool)
 
 
+DEPTH_SCALE = 0.1
+"""The depth images' scale (mm per PNG unit), ``patchpose synth``'s."""
 HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
 """The fixture box, centred on its origin, maps onto itself under a half turn about z."""
 
 
-def write_tiny_bop(root: Path) -> BopDataset:
+OCCLUDER_DEPTH_MM = 400.0
+"""With depth, the occluded part of the silhouette shows a surface this far away (in front of the box)."""
+
+
+def render_box_depth(R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The fixture box's depth (H, W) mm at ``(R, t)``, 0 off it (the renderer of ``patchpose synth``)."""
+    corners = fixture_metadata().corners_3d()
+    mesh = mesh_from_arrays(corners, np.asarray(BOX_FACES), colors=np.ones_like(corners))
+    with Renderer(W, H) as renderer:
+        handle = renderer.add_mesh(mesh)
+        return renderer.render(K, [Instance(handle, R, t)], with_rgb=False).depth_mm.astype(np.float64)
+
+
+def write_tiny_bop(root: Path, with_depth: bool = False) -> BopDataset:
     """One scene of 4 frames of the fixture box: a bright silhouette on black, the last two partly occluded.
 
-    ``models_info`` declares the box's half-turn symmetry; only models whose metadata says so use it.
+    ``models_info`` declares the box's half-turn symmetry; only models whose metadata says so use it. With
+    ``with_depth`` each frame gets a BOP depth image (``depth_scale`` 0.1): the box rendered at its pose, the
+    occluded columns at :data:`OCCLUDER_DEPTH_MM`.
     """
     half = np.asarray(BOX_HALF_EXTENTS_MM)
     writer = BopWriter(root, "test")
@@ -69,9 +89,15 @@ def write_tiny_bop(root: Path) -> BopDataset:
             visible[:, int(xs.max() + 1 - occ * len(xs)) :] = False
         rgb = np.zeros((H, W, 3), np.uint8)
         rgb[visible] = (230, 200, 170)
-        writer.write_images(0, im_id, rgb, [mask], [visible])
+        depth = None
+        if with_depth:
+            depth = render_box_depth(FIXTURE_R_m2c, t)
+            depth[mask & ~visible] = OCCLUDER_DEPTH_MM
+        writer.write_images(0, im_id, rgb, [mask], [visible], depth_mm=depth, depth_scale=DEPTH_SCALE)
         inst, n_all, n_vis = instance_from_masks(OBJ_ID, FIXTURE_R_m2c, t, mask, visible)
-        annotations.append(FrameAnnotation(Frame(0, im_id, K, (inst,)), (n_all,), (n_vis,)))
+        scale = DEPTH_SCALE if with_depth else 1.0
+        annotation = FrameAnnotation(Frame(0, im_id, K, (inst,)), (n_all,), (n_vis,), depth_scale=scale)
+        annotations.append(annotation)
     writer.write_scene(0, annotations)
     return BopDataset(root, "test")
 
