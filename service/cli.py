@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "eval": ("training.eval.cli", "main", "evaluate models on a BOP split (results.csv, metrics.json)"),
     "suite": ("training.suite", "main", "generate the versioned occlusion benchmark test suite (BOP)"),
     "plot-curves": ("training.plots", "main", "overlay the accuracy curves of several evaluations in one PNG"),
+    "bench": ("training.bench.cli", "main", "measure the roofline, the model alone and /pose latency side by side"),
 }
 
 
