@@ -11,6 +11,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "serve": ("service.server", "main", "serve the models in a directory over HTTP (uvicorn)"),
     "synth": ("training.synth", "main", "render a synthetic BOP dataset of one object"),
     "train": ("training.train", "main", "train one object's patch-heatmap network"),
+    "fit": ("training.fit", "main", "one object's model from its mesh: renders, phases, export, calibration, card"),
     "export": ("training.export", "main", "export a checkpoint to ONNX with metadata"),
     "train-baseline": ("training.baselines.train", "main", "train a holistic baseline (BB8 or CPM) of one object"),
     "export-baseline": ("training.baselines.export", "main", "export a baseline checkpoint to ONNX with metadata"),

@@ -48,6 +48,8 @@ from training.metrics import relative_depth_error
 from training.research.aggregation import AGGREGATIONS, get_aggregation
 
 REPORT_FILE = "rescale.json"
+MAX_DEPTH_BIAS = 0.5
+"""The largest ``|depth_bias|`` a calibration stores (:class:`service.metadata.RescaleCalibration`'s bound)."""
 
 
 class CalibrationError(RuntimeError):
@@ -123,7 +125,10 @@ def training_far_distance(model_dir: Path) -> float:
 def with_calibration(meta: ModelMetadata, rescale: RescaleCalibration, noise: CornerNoise | None) -> ModelMetadata:
     """``meta`` with its ``rescale`` and ``corner_noise`` fields replaced (validated like a loaded file)."""
     update = {"rescale": rescale.model_dump(), "corner_noise": None if noise is None else noise.model_dump()}
-    return ModelMetadata.model_validate({**meta.model_dump(), **update})
+    try:
+        return ModelMetadata.model_validate({**meta.model_dump(), **update})
+    except ValueError as exc:
+        raise CalibrationError(f"the measured calibration is not a valid one for {meta.name!r}: {exc}") from exc
 
 
 def calibrate(
@@ -181,9 +186,14 @@ def calibrate(
     weighted = errors(with_calibration(model.meta, zero, noise), replace(single_pass, rescale=True, weighted_pnp=True))
     if not weighted.relative:
         raise CalibrationError(f"no pose on {measured_on} with the corners weighted: nothing to calibrate")
-    rescale = zero.model_copy(
-        update={"depth_bias": float(np.median(weighted.relative)), "n_images": len(weighted.relative)}
-    )
+    bias = float(np.median(weighted.relative))
+    if not abs(bias) < MAX_DEPTH_BIAS:
+        raise CalibrationError(
+            f"the model is too far off to calibrate: its median distance error on {measured_on} is {100 * bias:+.0f} % "
+            f"(the rescaled pass corrects less than ±{100 * MAX_DEPTH_BIAS:.0f} %), so it has not learnt the object: "
+            "check its training (the renders' texture, the iterations) before calibrating"
+        )
+    rescale = zero.model_copy(update={"depth_bias": bias, "n_images": len(weighted.relative)})
     write_metadata(path, with_calibration(model.meta, rescale, noise))
     report: dict[str, Any] = {
         "model": model.meta.name,

@@ -238,6 +238,7 @@ def run_loop(
     progress: bool = True,
     desc: str = "train",
     rate_key: str = "patches_s",
+    on_step: Callable[[int], None] | None = None,
 ) -> C:
     """Iterations ``start .. cfg.iterations`` (module docstring); returns the final checkpoint.
 
@@ -250,6 +251,7 @@ def run_loop(
         validate: validation at an iteration (called on the main process only; may do nothing).
         world_size: processes drawing batches, for the samples per second of the log.
         rate_key: the progress bar's name of the samples per second.
+        on_step: called with the iteration after each optimiser step (another progress display).
     """
     run_dir = Path(run_dir)
 
@@ -290,6 +292,8 @@ def run_loop(
             steps += 1
             loss_window += float(loss.detach())
             bar.update(1)
+            if on_step is not None:
+                on_step(iteration)
             if iteration % cfg.log_every == 0 or iteration == cfg.iterations:
                 dt = time.perf_counter() - t_window
                 rate = n_window * world_size / max(dt, 1e-9)

@@ -19,6 +19,7 @@ import trimesh
 from numpy.typing import NDArray
 
 from service.geometry import bbox_corners_of_points, diameter
+from training.mtl import material_files, texture_references
 
 
 class MeshError(ValueError):
@@ -126,19 +127,58 @@ def _texture_image(visual: Any) -> NDArray[np.uint8] | None:
     return np.asarray(image.convert("RGB"), dtype=np.uint8)
 
 
-def load_mesh(path: Path, scale_to_mm: float = 1.0) -> Mesh:
+def read_texture(path: Path) -> NDArray[np.uint8]:
+    """The image at ``path`` as (H, W, 3) uint8 RGB, row 0 the top; :class:`MeshError` naming it if unreadable."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR) if Path(path).is_file() else None
+    if image is None:
+        raise MeshError(
+            f"the texture {path} {'cannot be read as an image' if Path(path).is_file() else 'does not exist'}"
+        )
+    return np.ascontiguousarray(image[:, :, ::-1])
+
+
+def check_materials(path: Path) -> list[Path]:
+    """The texture files an OBJ's materials name (:mod:`training.mtl`), each checked to exist.
+
+    Raises:
+        MeshError: a material file or a texture it names is missing (the message names the resolved path
+            and how to give the image instead: ``--texture``).
+    """
+    if Path(path).suffix.lower() != ".obj":
+        return []
+    for mtl in material_files(path):
+        if not mtl.is_file():
+            raise MeshError(
+                f"{path} names the material file {mtl}, which does not exist: put it there, or give the mesh's "
+                "texture image with --texture"
+            )
+    refs = texture_references(path)
+    for ref in refs:
+        if not ref.exists:
+            raise MeshError(
+                f"{ref.material_file} names the texture {ref.written!r}, which is {ref.path} relative to it and "
+                "does not exist: put the image there, or give it with --texture"
+            )
+    return list(dict.fromkeys(r.path for r in refs))
+
+
+def load_mesh(path: Path, scale_to_mm: float = 1.0, texture: Path | None = None) -> Mesh:
     """Load a mesh file (PLY with vertex colours or a texture; OBJ/GLB with a UV texture or colours).
 
     Args:
-        path: mesh file; OBJ textures are found through the MTL next to it.
+        path: mesh file; an OBJ's textures are found through its MTL files (:func:`check_materials`:
+            paths relative to the MTL file, a missing one is an error, never a grey object).
         scale_to_mm: factor from the file's units to mm (1 for mm files, 1000 for metres).
+        texture: an image that replaces the texture the mesh names (the mesh needs texture coordinates).
 
     Raises:
-        MeshError: unreadable file, no faces, or no colour information (vertex, face or texture).
+        MeshError: unreadable file, no faces, no colour information (vertex, face or texture), a texture
+            the mesh names but that cannot be found, or ``texture`` for a mesh without texture coordinates.
     """
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"no mesh file {path}")
+    named = check_materials(path) if texture is None else []
     try:
         tm = trimesh.load(str(path), force="mesh", process=False)
     except (ValueError, KeyError, OSError) as exc:
@@ -148,9 +188,20 @@ def load_mesh(path: Path, scale_to_mm: float = 1.0) -> Mesh:
     visual = tm.visual
     vertices = np.asarray(tm.vertices, dtype=np.float64) * scale_to_mm
     faces = np.asarray(tm.faces)
+    uv = getattr(visual, "uv", None)
+    if texture is not None:
+        if uv is None or len(uv) != len(vertices):
+            raise MeshError(f"--texture {texture}: {path} has no texture coordinates to map it with")
+        return mesh_from_arrays(vertices, faces, uv=np.asarray(uv), texture=read_texture(texture))
     if isinstance(visual, trimesh.visual.TextureVisuals):
         image = _texture_image(visual)
-        uv = visual.uv
+        if image is None and len(named) == 1:  # a path trimesh did not resolve (e.g. ../textures/x.png)
+            image = read_texture(named[0])
+        if image is None and len(named) > 1:
+            raise MeshError(
+                f"{path}: its materials name {len(named)} textures ({', '.join(map(str, named))}); one texture "
+                "image is supported: bake them into one and give it with --texture"
+            )
         if image is not None and uv is not None and len(uv) == len(vertices):
             return mesh_from_arrays(vertices, faces, uv=np.asarray(uv), texture=image)
         main = getattr(visual.material, "main_color", None)

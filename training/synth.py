@@ -56,6 +56,7 @@ class SynthJob:
         seed: dataset seed; image ``i`` uses ``np.random.default_rng([seed, i])``.
         images_per_scene, first_scene: image ``i`` goes to scene ``first_scene + i // images_per_scene``.
         rgb_ext, png_compression: image format.
+        texture: an image replacing the texture the mesh names (``--texture``), or ``None``.
     """
 
     mesh_path: Path
@@ -70,6 +71,7 @@ class SynthJob:
     first_scene: int
     rgb_ext: str
     png_compression: int
+    texture: Path | None = None
 
     def frame_ids(self, index: int) -> tuple[int, int]:
         """``(scene_id, im_id)`` of image ``index``."""
@@ -170,7 +172,7 @@ def _init_worker(job: SynthJob, single_threaded_gl: bool) -> None:
         os.environ.setdefault("LP_NUM_THREADS", "1")
     pool = AppearancePool.load(job.scene.pool)
     occluders = occluder_meshes(pool, job.occluder_paths)
-    target = load_mesh(job.mesh_path, job.units_to_mm)
+    target = load_mesh(job.mesh_path, job.units_to_mm, job.texture)
     synthesizer = SceneSynthesizer(job.scene, target, occluders, pool)
     writer = BopWriter(job.out, job.split, rgb_ext=job.rgb_ext, png_compression=job.png_compression)
     _WORKER = (job, synthesizer, writer)
@@ -250,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--obj-id", type=int, default=None, help="BOP obj id (default: sidecar's, else 1)")
     p.add_argument("--units-to-mm", type=float, default=None, help="mesh units -> mm (default: sidecar's, else 1)")
+    p.add_argument("--texture", type=Path, default=None, help="texture image for the mesh's UVs (replaces its own)")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--fx", type=float, default=fx)
@@ -317,8 +320,9 @@ def job_from_args(args: argparse.Namespace) -> tuple[SynthJob, Mesh, ObjectSidec
         first_scene=args.first_scene,
         rgb_ext="." + args.rgb_format,
         png_compression=args.png_compression,
+        texture=args.texture,
     )
-    return job, load_mesh(mesh_path, units), sidecar
+    return job, load_mesh(mesh_path, units, args.texture), sidecar
 
 
 def write_model(job: SynthJob, mesh: Mesh, info: ObjectInfo) -> None:

@@ -27,7 +27,7 @@ import functools
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -218,8 +218,11 @@ def run_training(
     resume: bool,
     progress: bool = True,
     init: Path | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> Checkpoint:
     """Train (or resume) and return the final checkpoint; rank 0 writes ``run_dir``.
+
+    ``on_step``: called with the iteration after each step (:func:`training.loop.run_loop`).
 
     ``init``: a checkpoint (or an exported model directory) whose weights a new run starts from, its
     optimiser state and iteration unused (a fresh schedule). The network must be the same up to the
@@ -283,7 +286,7 @@ def run_training(
             Checkpoint, network=inputs.net_config, train=train_dict, meta=inputs.meta, mesh_path=inputs.mesh_path
         ),
         save=save_checkpoint, validate=run_validation, is_main=ctx.is_main, world_size=ctx.world_size,
-        progress=progress,
+        progress=progress, on_step=on_step,
     )  # fmt: skip
 
 

@@ -96,3 +96,23 @@ def test_calibrate_for_another_aggregation_rule_records_it_and_other_rules_refus
     est = PoseEstimator(model.meta, model.predict, calibrated, components=proximity)
     after = pose_errors(est, dataset, num_patches=16, seed=0, limit=None, progress=False)
     assert abs(float(np.median(after.relative))) < 1e-9  # unbiased under the rule it was calibrated for
+
+
+def test_a_model_too_far_off_is_one_clear_sentence_not_a_validation_traceback(
+    model_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import training.calibrate as calibrate_module
+
+    dataset = write_tiny_bop(tmp_path / "bop")
+    far_off = calibrate_module.PoseErrors(
+        relative=(28.08, 28.08), corner_px=((50.0,) * 8, (60.0,) * 8), ranks=(tuple(range(8)),) * 2, failures=0
+    )
+    monkeypatch.setattr(calibrate_module, "pose_errors", lambda *a, **k: far_off)
+    argv = ["--model", str(model_dir), "--dataset", str(dataset.root), "--split", "test", "--no-progress"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "too far off to calibrate" in err
+    assert "+2808 %" in err
+    assert "Traceback" not in err
+    assert "validation error" not in err
+    assert OnnxModel.load(model_dir / MODEL_FILE).meta.rescale is None  # nothing written
