@@ -469,11 +469,16 @@ def cropped_sample() -> bytes:
 
 
 def cropped(kind: Kind) -> Kind:
-    """``kind`` on :func:`cropped_sample`: its region moved with the crop."""
+    """``kind`` on :func:`cropped_sample`: its region moved with the crop and, for ``/pose``, the sample's camera
+    with its principal point moved with it (a crop is not the training camera's frame)."""
     fields = dict(kind.fields)
     if "region" in fields:
         r = json.loads(fields["region"])
         fields["region"] = json.dumps({**r, "x": r["x"] - CROP_XY[0], "y": r["y"] - CROP_XY[1]})
+    if kind.path.startswith("/pose"):
+        K = json.loads((SAMPLE.parent / "gt.json").read_text())[SAMPLE.name]["K"]
+        camera = {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2] - CROP_XY[0], "cy": K[1][2] - CROP_XY[1]}
+        fields["camera"] = json.dumps(camera)
     return Kind(kind.name, kind.path, fields)
 
 
@@ -695,18 +700,18 @@ def fuzz_requests(port: int, examples: int, log: FuzzLog, sample: bytes, objects
     bad_forms = st.dictionaries(keys, texts, max_size=4)
     corner, side = st.integers(-40, 120), st.integers(1, 200)
     box = st.builds(lambda x, y, w, h: json.dumps({"x": x, "y": y, "w": w, "h": h}), corner, corner, side, side)
+    # the images are not the models' training size: a valid request names a camera, its principal point near them
     camera = st.builds(
-        lambda f, c: json.dumps({"fx": f, "fy": f, "cx": c, "cy": c}), st.floats(1, 5000), st.floats(-100, 500)
+        lambda f, c: json.dumps({"fx": f, "fy": f, "cx": c, "cy": c}), st.floats(1, 5000), st.floats(-1, 2)
     )
     good = {
         "objects": st.sampled_from([*objects, ",".join(objects)]),
         "region": box,
-        "camera": camera,
         "num_patches": st.integers(1, 64).map(str),
         "seed": st.integers(0, 2**63 - 1).map(str),
         "max_instances": st.integers(1, 3).map(str),
     }
-    good_forms = st.fixed_dictionaries({}, optional=good)
+    good_forms = st.fixed_dictionaries({"camera": camera}, optional=good)
     forms = st.one_of(good_forms, bad_forms)
     paths = st.sampled_from(["/pose", "/detect", "/pose?overlay=true", "/pose?overlay=maybe"])
     timeouts = st.one_of(

@@ -14,7 +14,7 @@ import inspect
 import itertools
 import os
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Coroutine, Iterator, Mapping
+from collections.abc import Callable, Coroutine, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, ParamSpec, TypeVar, overload
@@ -28,7 +28,9 @@ from pydantic import BaseModel
 from service.schemas import Camera, DetectResponse, ModelInfo, ModelsResponse, PoseResponse, Region
 
 ImageInput = str | os.PathLike[str] | bytes | NDArray[np.uint8]
-CameraInput = Camera | Mapping[str, float]
+CameraInput = Camera | Mapping[str, float] | NDArray[np.floating] | Sequence[Sequence[float]] | tuple[Any, Any]
+"""A :class:`Camera`, an intrinsics mapping (``fx, fy, cx, cy`` px, optionally ``k1, k2, p1, p2, k3``), a 3x3 ``K``
+(numpy or nested lists) or a pair ``(K, distortion)`` with OpenCV's ``(k1, k2, p1, p2[, k3])``."""
 RegionInput = Region | Mapping[str, int] | tuple[int, int, int, int]
 M = TypeVar("M", bound=BaseModel)
 T = TypeVar("T")
@@ -142,6 +144,27 @@ def encode_image(image: ImageInput) -> tuple[str, bytes, str]:
     return path.name, path.read_bytes(), kind
 
 
+def camera_of(camera: CameraInput) -> Camera:
+    """The :class:`Camera` of any :data:`CameraInput`; ``ValueError`` for a ``K`` that is not
+    ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (no skew) or a distortion of other than 4 or 5 coefficients, and
+    pydantic's ``ValidationError`` for values out of range."""
+    if isinstance(camera, Camera):
+        return camera
+    if isinstance(camera, Mapping):
+        return Camera.model_validate(dict(camera))
+    K, dist = camera if isinstance(camera, tuple) and len(camera) == 2 else (camera, None)
+    M = np.asarray(K, dtype=np.float64)
+    if M.shape != (3, 3) or M[0, 1] != 0 or M[1, 0] != 0 or tuple(M[2]) != (0.0, 0.0, 1.0):
+        raise ValueError(f"K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew), got {M.tolist()}")
+    fields = {"fx": M[0, 0], "fy": M[1, 1], "cx": M[0, 2], "cy": M[1, 2]}
+    if dist is not None:
+        d = np.asarray(dist, dtype=np.float64).reshape(-1)
+        if len(d) not in (4, 5):
+            raise ValueError(f"distortion takes OpenCV's 4 or 5 coefficients (k1, k2, p1, p2[, k3]), got {len(d)}")
+        fields.update(zip(("k1", "k2", "p1", "p2", "k3"), d, strict=False))
+    return Camera.model_validate({k: float(v) for k, v in fields.items()})
+
+
 def pose_form(
     objects: list[str] | str | None = None,
     camera: CameraInput | None = None,
@@ -155,9 +178,7 @@ def pose_form(
     if objects is not None:
         fields["objects"] = objects if isinstance(objects, str) else ",".join(objects)
     if camera is not None:
-        fields["camera"] = (
-            camera if isinstance(camera, Camera) else Camera.model_validate(dict(camera))
-        ).model_dump_json()
+        fields["camera"] = camera_of(camera).model_dump_json()
     if region is not None:
         if isinstance(region, tuple):
             r = Region(x=region[0], y=region[1], w=region[2], h=region[3])
@@ -269,7 +290,9 @@ def pose_call(
     seed: int | None = None,
     max_instances: int | None = None,
 ) -> Call[PoseResponse]:
-    """Poses of the objects in ``image`` (``objects``: default all the server has)."""
+    """Poses of the objects in ``image`` (``objects``: default all the server has) taken by ``camera`` (any
+    :data:`CameraInput`; default: each model's training camera, which the server applies only to an image of its
+    size)."""
     fields = pose_form(objects, camera, region, num_patches, seed, max_instances)
     read = functools.partial(parse, model=PoseResponse)
     return Call("POST", "/pose", read, data=fields, files={"image": encode_image(image)})

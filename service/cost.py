@@ -3,7 +3,8 @@
 Admission (:mod:`service.admission`) weighs requests by this estimate: the image's size, the objects asked for,
 whether detection runs, the patches per region and the configured pipeline of each object's estimator. Per object:
 
-* detection (without a region): one patch per sliding-window position over the frame;
+* detection (without a region): one patch per sliding-window position over the frame, as the model's camera
+  sees it (the frame resized by the model's focal length over the request's, :mod:`service.pipeline.camera`);
 * per region that gets a pose (``max(max_instances, detect_candidates)`` with detection, else one): its patches
   plus :data:`REGION_PATCHES` for aggregating them and PnP, once more per rescaled pass;
 * per final pose that is refined: :data:`REFINE_PATCHES`;
@@ -34,6 +35,8 @@ class CostQuery:
     detection: bool
     num_patches: int | None = None
     max_instances: int | None = None
+    focal_px: tuple[float, float] | None = None
+    """The request's focal lengths ``(fx, fy)`` px; ``None``: the model's own."""
 
 
 def windows(width: int, height: int, stride_px: int, scale_px: int) -> int:
@@ -50,6 +53,9 @@ def object_cost(config: PipelineConfig, meta: ModelMetadata, width: int, height:
     regions = max(wanted, config.detect_candidates) if q.detection else 1
     finals = wanted if q.detection else 1
     passes = 1 + (meta.rescale.passes if config.rescale and meta.rescale is not None else 0)
+    if q.focal_px is not None:  # the frame the detection runs on, in the model's camera
+        width = max(1, round(width * meta.camera.fx / q.focal_px[0]))
+        height = max(1, round(height * meta.camera.fy / q.focal_px[1]))
     cost = windows(width, height, config.detect_stride_px, meta.heatmap_scale_px) if q.detection else 0
     cost += regions * (n + REGION_PATCHES) + finals * (passes - 1) * (n + REGION_PATCHES)
     if config.refine:

@@ -27,6 +27,7 @@ ObjectName = Annotated[str, Field(min_length=1, max_length=64)]
 
 MAX_FOCAL_PX = 1e6
 MAX_COORD_PX = 1 << 20
+MAX_DISTORTION = 1e3
 MAX_OBJECTS = 32
 
 CAMERA_EXAMPLE: dict[str, JsonValue] = {"fx": 572.4114, "fy": 573.57043, "cx": 325.2611, "cy": 242.04899}
@@ -34,7 +35,11 @@ REGION_EXAMPLE: dict[str, JsonValue] = {"x": 240, "y": 160, "w": 160, "h": 160}
 
 
 class Camera(BaseModel):
-    """Pinhole intrinsics in pixels (no distortion)."""
+    """Pinhole intrinsics in pixels and, optionally, OpenCV's lens distortion coefficients (all 0: none).
+
+    With distortion the image is undistorted before anything else and the pose is in the undistorted camera's
+    frame (the physical camera's); ``corners_2d`` and ``region`` are pixels of the image as sent.
+    """
 
     model_config = ConfigDict(
         frozen=True, extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [CAMERA_EXAMPLE]}
@@ -44,6 +49,11 @@ class Camera(BaseModel):
     fy: float = Field(ge=1, le=MAX_FOCAL_PX, description="focal length along y, px")
     cx: float = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX, description="principal point x, px")
     cy: float = Field(ge=-MAX_COORD_PX, le=MAX_COORD_PX, description="principal point y, px")
+    k1: float = Field(default=0.0, ge=-MAX_DISTORTION, le=MAX_DISTORTION, description="radial distortion r^2")
+    k2: float = Field(default=0.0, ge=-MAX_DISTORTION, le=MAX_DISTORTION, description="radial distortion r^4")
+    p1: float = Field(default=0.0, ge=-MAX_DISTORTION, le=MAX_DISTORTION, description="tangential distortion")
+    p2: float = Field(default=0.0, ge=-MAX_DISTORTION, le=MAX_DISTORTION, description="tangential distortion")
+    k3: float = Field(default=0.0, ge=-MAX_DISTORTION, le=MAX_DISTORTION, description="radial distortion r^6")
 
 
 class Region(BaseModel):
@@ -65,7 +75,11 @@ class PoseOptions(BaseModel):
     objects: list[ObjectName] | None = Field(
         default=None, min_length=1, max_length=MAX_OBJECTS, description="object names; default: every loaded model"
     )
-    camera: Camera | None = Field(default=None, description="intrinsics; default: each model's training camera")
+    camera: Camera | None = Field(
+        default=None,
+        description="the camera that took the image; default: each model's training camera, only for an image of "
+        "that camera's size",
+    )
     region: Region | None = Field(default=None, description="skip detection and estimate in this region")
     num_patches: int | None = Field(default=None, ge=1, lt=2**31, description="patches sampled per region")
     seed: int | None = Field(default=None, ge=0, lt=2**63, description="seed of the patch sampling")

@@ -5,7 +5,8 @@ answers with the *average* of the corner positions it finds plausible: its corne
 toward the sizes it saw most in training, a depth error that mostly depends on the object's apparent size.
 
 Rescaling removes the dependence (:mod:`service.pipeline.rescale`). After a first pose with ``|t| = d``, the
-window of the image around the object is resized by ``s = d / distance_mm`` (:func:`zoomed_view`): a pinhole
+window of the image around the object is resized by ``s = d / distance_mm`` (:func:`zoomed_view`; times the
+calibration camera's focal length over the image's, :func:`zoom_factor`): a pinhole
 camera ``K`` seeing a cropped and resized image is the camera ``S K`` (``S``: the crop's translation, then
 :func:`resize_matrix`), so the object now looks as it would at ``|t| / s ~ distance_mm`` and the pose solved with
 ``S K`` is directly the pose in the original camera frame. The network then works at one apparent size, where its
@@ -35,12 +36,20 @@ def resize_matrix(image_wh: tuple[int, int], resized_wh: tuple[int, int]) -> NDA
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
-def zoom_factor(t_m2c: ArrayLike, distance_mm: float, max_zoom: float) -> float:
-    """``s = |t_m2c| / distance_mm`` clipped to ``[1 / max_zoom, max_zoom]`` (``max_zoom >= 1``)."""
-    if distance_mm <= 0 or max_zoom < 1:
-        raise ValueError(f"need distance_mm > 0 and max_zoom >= 1, got {distance_mm}, {max_zoom}")
+def zoom_factor(t_m2c: ArrayLike, distance_mm: float, max_zoom: float, focal_ratio: float = 1.0) -> float:
+    """``s = focal_ratio |t_m2c| / distance_mm``, the distance ratio clipped to ``[1 / max_zoom, max_zoom]``
+    (``max_zoom >= 1``).
+
+    ``focal_ratio`` is the calibration camera's focal length over the image's (``> 0``): the object's apparent
+    size is ``f / |t|``, so an image of another focal length needs that much more zoom to show it as the
+    calibration camera did at ``distance_mm``.
+    """
+    if distance_mm <= 0 or max_zoom < 1 or not focal_ratio > 0:
+        raise ValueError(
+            f"need distance_mm > 0, max_zoom >= 1 and focal_ratio > 0, got {distance_mm}, {max_zoom}, {focal_ratio}"
+        )
     s = float(np.linalg.norm(np.asarray(t_m2c, dtype=np.float64))) / distance_mm
-    return float(np.clip(s, 1.0 / max_zoom, max_zoom))
+    return focal_ratio * float(np.clip(s, 1.0 / max_zoom, max_zoom))
 
 
 def zoomed_view(

@@ -33,6 +33,8 @@ BOX_HALF_EXTENTS_MM = (50.0, 35.0, 22.5)
 FIXTURE_R_m2c: NDArray[np.float64] = look_at_R_m2c((0.4, -0.6, 0.7))
 FIXTURE_t_m2c: NDArray[np.float64] = np.array([0.0, 0.0, 700.0])
 LINEMOD_CAMERA = CameraIntrinsics(fx=572.4114, fy=573.57043, cx=325.2611, cy=242.04899, width=640, height=480)
+SMALL_CAMERA = CameraIntrinsics(fx=572.4114, fy=573.57043, cx=159.5, cy=119.5, width=320, height=240)
+"""LineMOD's focal length on 320 x 240 images (the service tests' frames), the principal point at their centre."""
 MESH_FILE = "mesh.ply"
 
 

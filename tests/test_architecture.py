@@ -26,6 +26,8 @@ CORE = (
     "service.parts",
     "service.ply",
     "service.zoom",
+    "service.virtual_camera",
+    "service.undistort",
     "service.confidence",
     "service.corner_noise",
     "service.sampling",

@@ -45,6 +45,8 @@ class PipelineConfig:
             (:mod:`service.corner_noise`; needs the model's ``corner_noise`` calibration).
         refine: refine each final pose on the image's colours (:mod:`service.pipeline.refine`; needs the mesh).
         refine_config: the silhouette search.
+        camera_tolerance: a request's camera whose focal lengths are within this relative difference of the
+            model's is used as it is; any other is resampled into the model's (:mod:`service.pipeline.camera`).
     """
 
     num_patches: int = 64
@@ -59,11 +61,12 @@ class PipelineConfig:
     weighted_pnp: bool = False
     refine: bool = False
     refine_config: RefineConfig = field(default_factory=RefineConfig)
+    camera_tolerance: float = 0.01
 
     def __post_init__(self) -> None:
         if self.num_patches <= 0 or self.max_patches_per_call <= 0 or self.max_instances < 0:
             raise ValueError(f"invalid pipeline config {self}")
-        if self.detect_candidates < 1 or self.detect_stride_px <= 0:
+        if self.detect_candidates < 1 or self.detect_stride_px <= 0 or not self.camera_tolerance >= 0:
             raise ValueError(f"invalid pipeline config {self}")
 
     def for_model(self, meta: ModelMetadata) -> PipelineConfig:

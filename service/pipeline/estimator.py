@@ -1,5 +1,9 @@
-"""PoseEstimator: the pipeline of one model, detect -> propose -> rescale -> refine, in :meth:`PoseEstimator.estimate`.
+"""PoseEstimator: the pipeline of one model, camera -> detect -> propose -> rescale -> refine, in
+:meth:`PoseEstimator.estimate`.
 
+* camera (:mod:`.camera`): the image resampled into the model's own camera where the request's focal length
+  differs; every later stage runs there, and the poses' ``corners_2d`` and ``region`` come back in the
+  request's pixels (``R``, ``t`` are the same in both);
 * detect (:mod:`.detect`), unless a region is given: the ``max(detect_candidates, max_instances)`` best
   detections;
 * propose (:mod:`.propose`): per region, patches -> heatmaps -> aggregation -> corner peaks -> PnP; with
@@ -18,10 +22,11 @@ from dataclasses import dataclass, field
 from typing import ParamSpec, TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from service.heatmaps import MEAN, Aggregation
 from service.metadata import ModelMetadata
+from service.pipeline.camera import ModelCamera
 from service.pipeline.config import PAPER, PipelineConfig
 from service.pipeline.detect import Detector
 from service.pipeline.propose import GlobalMaxima, PatchSampler, PoseRuleFactory, Proposer, UniformSampler
@@ -31,6 +36,7 @@ from service.pipeline.timing import Timings, recording
 from service.pipeline.types import Detection, PoseResult, Predict, Region, check_image, request_K
 from service.ply import TriangleMesh
 from service.refinement.score import DistanceField, signed_distance
+from service.undistort import is_distorted
 
 StageArgs = ParamSpec("StageArgs")
 StageResult = TypeVar("StageResult")
@@ -85,6 +91,7 @@ class PoseEstimator:
         self.proposer = Proposer(meta, predict, components.aggregation, components.sampler, rule)
         self.rescaler = None if rescale is None else Rescaler(rescale, self.proposer)
         self.refiner = refiner_for(meta.name, config.refine, config.refine_config, mesh, components.distance_field)
+        self.camera = ModelCamera(meta, config.camera_tolerance)
         self.grid = self.proposer.grid
         self._K = meta.camera.K()
 
@@ -103,14 +110,18 @@ class PoseEstimator:
         max_instances: int | None = None,
         sampler: PatchSampler | None = None,
         cancel: Callable[[], None] | None = None,
+        distortion: ArrayLike | None = None,
     ) -> tuple[list[PoseResult], Timings]:
-        """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (3, 3) (default: the model's camera),
-        best first, and the time each stage took.
+        """Poses in ``image_rgb`` (H, W, 3) uint8 RGB with intrinsics ``K`` (3, 3) (default: the model's camera)
+        and lens ``distortion`` (OpenCV's ``k1, k2, p1, p2[, k3]``; default none), best first, and the time each
+        stage took. The poses are in the undistorted camera's frame; their ``corners_2d`` and ``region`` are
+        pixels of ``image_rgb``, and ``region`` is the given one where one is given.
 
         Detection picks the regions unless ``region`` is given; ``seed`` makes patch sampling and RANSAC
         reproducible; ``num_patches`` and ``max_instances`` override the configured ones. Regions whose PnP fails
         are dropped, so the list may be empty. ``sampler`` replaces the configured patch sampler for the first
-        pass (an evaluation seam, e.g. an oracle's centres; it needs ``region``, ``ValueError`` otherwise).
+        pass (an evaluation seam, e.g. an oracle's centres; it needs ``region`` and the model's own undistorted
+        camera, ``ValueError`` otherwise).
         ``cancel`` is called before detection and before each region's pose, rescaled pass and refinement; what it
         raises (a cancelled request's error) ends the call there.
         """
@@ -118,25 +129,29 @@ class PoseEstimator:
         if sampler is not None and region is None:
             raise ValueError("a first-pass sampler needs the region it samples in")
         K = request_K(K, self._K)
+        if sampler is not None and (not self.camera.native(K) or is_distorted(distortion)):
+            raise ValueError("a first-pass sampler's centres are pixels of the model's own camera, not of K")
         n = self.config.num_patches if num_patches is None else num_patches
         wanted = self.config.max_instances if max_instances is None else max_instances
         detect, propose = _after(cancel, self.detect), _after(cancel, self.proposer)
         with recording() as timings:
+            seen = self.camera(image_rgb, K, distortion)
+            view = seen.view
             rng = np.random.default_rng(seed)
             if region is not None:
-                regions = [region]
+                regions = [seen.region_in(region)]
             else:
-                regions = [d.region for d in detect(image_rgb, max(wanted, self.config.detect_candidates))]
-            poses = [p for r in regions if (p := propose(image_rgb, K, r, n, rng, sampler)) is not None]
+                regions = [d.region for d in detect(view.image, max(wanted, self.config.detect_candidates))]
+            poses = [p for r in regions if (p := propose(view.image, view.K, r, n, rng, sampler)) is not None]
             if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
                 poses = sorted(poses, key=lambda p: -p.score)[:wanted]
             if self.rescaler is not None:
                 rescale = _after(cancel, self.rescaler)
-                poses = [rescale(image_rgb, K, p, n, rng) for p in poses]
+                poses = [rescale(view.image, view.K, p, n, rng) for p in poses]
             if self.refiner is not None:
                 refine = _after(cancel, self.refiner)
-                poses = [refine(p, image_rgb, K) for p in poses]
-        return poses, timings
+                poses = [refine(p, view.image, view.K) for p in poses]
+        return [seen.pose_to_caller(p, region) for p in poses], timings
 
 
 def _after(

@@ -2,8 +2,9 @@
 
 A 32-px patch sees too little of the object to tell its scale well: the network's distance error depends
 mostly on the object's apparent size. After a first pose with ``|t| = d`` the window of the image around the
-object is resized by ``s = d / distance_mm`` (:func:`service.zoom.zoomed_view`; a pinhole camera ``K`` seeing a
-cropped and resized image is the camera ``S K``), so the object looks as it would at about ``distance_mm``, and
+object is resized by ``s = d / distance_mm`` times the model's focal length over ``K``'s
+(:func:`service.zoom.zoomed_view`; a pinhole camera ``K`` seeing a cropped and resized image is the camera
+``S K``), so the object looks as it would at about ``distance_mm`` in the model's camera, and
 the pose solved with ``S K`` is directly the pose in the original camera frame. There the network's remaining
 bias is one number, the calibrated ``depth_bias`` (``patchpose calibrate``), divided out of the translation.
 """
@@ -53,9 +54,10 @@ class Rescaler:
         lo = (max(r.x, 0), max(r.y, 0))
         hi = (min(r.x + r.w, W) - 1, min(r.y + r.h, H) - 1)
         side = meta.region_size_px
+        focal_ratio = float(np.sqrt(meta.camera.fx * meta.camera.fy / (K[0, 0] * K[1, 1])))
         for _ in range(self.cal.passes):
             with stage("infer"):
-                zoom = zoom_factor(pose.t_m2c, self.cal.distance_mm, self.cal.max_zoom)
+                zoom = zoom_factor(pose.t_m2c, self.cal.distance_mm, self.cal.max_zoom, focal_ratio)
                 centre = np.clip(project(np.zeros((1, 3)), K, pose.R_m2c, pose.t_m2c)[0], lo, hi)
                 view, K_view, S = zoomed_view(image_rgb, K, zoom, centre, (side + meta.patch_size) // 2)
             found = self.propose(view, K_view, square_region(map_points(S, centre)[0], side), n, rng)

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field, fields
 
 STAGES = ("detect", "infer", "accumulate", "pnp", "refine")
 """The stages, in pipeline order: detection (without its network calls), patch cutting and the network calls
-(the rescaled pass's zoom included), heatmap aggregation and peaks, PnP, silhouette refinement."""
+(the frame's undistortion and resampling into the model's camera and the rescaled pass's zoom included), heatmap
+aggregation and peaks, PnP, silhouette refinement."""
 
 
 @dataclass

@@ -6,6 +6,7 @@ import json
 import struct
 from pathlib import Path
 
+from service.metadata import CameraIntrinsics
 from tests.bench.scripts import load_script
 from tests.onnx_fixture import build_fixture_model
 from tests.training.fake_bop import OBJ_ID, write_fake_bop
@@ -28,7 +29,9 @@ def test_settings_share_the_uniform_gt_runs() -> None:
 def test_smoke_run_writes_json_table_and_plot(tmp_path: Path) -> None:
     bench = load_script("runtime_ablations")
     root = write_fake_bop(tmp_path / "bop", n_train=1, n_test=3)
-    build_fixture_model(tmp_path / "models", obj_id=OBJ_ID, region_size_px=96)
+    # the fake set's own camera: the mask sampler's centres are pixels of the model's camera
+    camera = CameraIntrinsics(fx=286.0, fy=286.0, cx=160.0, cy=120.0, width=320, height=240)
+    build_fixture_model(tmp_path / "models", obj_id=OBJ_ID, region_size_px=96, camera=camera)
     out = tmp_path / "out"
     argv = ["--dataset", str(root), "--models", str(tmp_path / "models"), "--out", str(out), "--limit", "2"]
     assert bench.main([*argv, "--patches", "1", "16", "--mask-patches", "16"]) == 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 
 from tests.service.conftest import png_bytes, synthetic_image
@@ -16,8 +17,9 @@ EXAMPLES = 300
 
 def test_fuzzed_requests_never_break_the_service(rel: ModuleType, fixture_models: Path) -> None:
     fields = {"objects": "ape", "region": '{"x": 100, "y": 60, "w": 120, "h": 120}', "seed": "0", "num_patches": "32"}
+    sample = png_bytes(np.pad(synthetic_image(), ((0, 240), (0, 320), (0, 0))))  # the models' 640 x 480 camera
     result = rel.scenario_fuzz(
-        fixture_models, EXAMPLES, sample=png_bytes(synthetic_image()), fields=fields, env={"PATCHPOSE_REFINE": "false"}
+        fixture_models, EXAMPLES, sample=sample, fields=fields, env={"PATCHPOSE_REFINE": "false"}
     )
     assert result["requests"] >= EXAMPLES
     assert result["problems"] == []

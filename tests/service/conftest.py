@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from service.app import create_app
 from service.registry import ModelRegistry
 from service.settings import Settings
-from tests.onnx_fixture import MESH_FILE, build_fixture_model
+from tests.onnx_fixture import MESH_FILE, SMALL_CAMERA, build_fixture_model
 
 LOAD_TIMEOUT_S = 60.0
 IMAGE_WH = (320, 240)
@@ -66,8 +66,8 @@ def registry(app: FastAPI) -> ModelRegistry:
 def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two fixture models: ``ape`` (with a mesh) and ``can``."""
     root = tmp_path_factory.mktemp("models")
-    build_fixture_model(root, "ape", obj_id=1, mesh_file=MESH_FILE)
-    build_fixture_model(root, "can", obj_id=4)
+    build_fixture_model(root, "ape", obj_id=1, mesh_file=MESH_FILE, camera=SMALL_CAMERA)
+    build_fixture_model(root, "can", obj_id=4, camera=SMALL_CAMERA)
     return root
 
 

@@ -22,7 +22,7 @@ from service.client import AsyncPoseClient, RetryPolicy, ServiceUnavailableError
 from service.metadata import CornerNoise, RescaleCalibration
 from service.model import MODEL_FILE, OnnxModel
 from service.schemas import ModelsResponse, PoseResponse
-from tests.onnx_fixture import MESH_FILE, build_fixture_model
+from tests.onnx_fixture import MESH_FILE, SMALL_CAMERA, build_fixture_model
 from tests.service.conftest import LOAD_TIMEOUT_S, make_settings, registry
 
 REGION = (100, 60, 120, 120)
@@ -107,7 +107,7 @@ def test_not_ready_while_models_load(models_dir: Path, monkeypatch: pytest.Monke
 
 @pytest.mark.parametrize("problem", ["corrupt", "empty", "duplicate", "baseline", "calibrated for another rule"])
 def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None:
-    build_fixture_model(tmp_path, "ape")
+    build_fixture_model(tmp_path, "ape", camera=SMALL_CAMERA)
     settings = make_settings(tmp_path)  # the service aggregates by the mean
     if problem == "corrupt":
         (tmp_path / "bad").mkdir()
@@ -115,15 +115,21 @@ def test_failing_models_dir_is_never_ready(tmp_path: Path, problem: str) -> None
     elif problem == "empty":
         (tmp_path / "ape" / MODEL_FILE).unlink()
     elif problem == "duplicate":
-        build_fixture_model(tmp_path / "x", "ape")
+        build_fixture_model(tmp_path / "x", "ape", camera=SMALL_CAMERA)
         (tmp_path / "x" / "ape").rename(tmp_path / "ape2")
     elif problem == "baseline":
         build_fixture_model(
-            tmp_path, "ape_cpm", family="holistic-heatmap", input_size=32, heatmap_height=8, heatmap_width=8
+            tmp_path,
+            "ape_cpm",
+            family="holistic-heatmap",
+            input_size=32,
+            heatmap_height=8,
+            heatmap_width=8,
+            camera=SMALL_CAMERA,
         )
     else:  # a corner noise measured with the median rule cannot weight the mean's corners
         noise = CornerNoise(median_error_px=(4.0,) * 8, measured_on="x", n_poses=3, aggregation="median")
-        build_fixture_model(tmp_path, "cat", corner_noise=noise)
+        build_fixture_model(tmp_path, "cat", corner_noise=noise, camera=SMALL_CAMERA)
     app = create_app(settings)
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
@@ -283,8 +289,8 @@ def test_models_with_a_calibration_get_its_rule_unless_the_setting_disables_it(
 ) -> None:
     """The rescaled pass (``rescale``) and the corner weighting (``weighted_pnp``) each need their calibration."""
     field, cal = CALIBRATIONS[setting]
-    build_fixture_model(tmp_path, name="calibrated", **{field: cal})
-    build_fixture_model(tmp_path, name="plain")
+    build_fixture_model(tmp_path, name="calibrated", **{field: cal}, camera=SMALL_CAMERA)
+    build_fixture_model(tmp_path, name="plain", camera=SMALL_CAMERA)
     app = create_app(make_settings(tmp_path, **{setting: enabled}))
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
@@ -299,7 +305,7 @@ def test_models_with_a_calibration_get_its_rule_unless_the_setting_disables_it(
 
 @pytest.mark.parametrize("candidates", [1, 3])
 def test_the_detect_candidates_setting_reaches_every_served_estimator(tmp_path: Path, candidates: int) -> None:
-    build_fixture_model(tmp_path, name="a")
+    build_fixture_model(tmp_path, name="a", camera=SMALL_CAMERA)
     app = create_app(make_settings(tmp_path, detect_candidates=candidates))
     with TestClient(app):
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
@@ -310,8 +316,8 @@ def test_the_detect_candidates_setting_reaches_every_served_estimator(tmp_path: 
 def test_the_refine_setting_refines_the_poses_of_models_that_ship_a_mesh(
     tmp_path: Path, image_png: bytes, enabled: bool
 ) -> None:
-    build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
-    build_fixture_model(tmp_path, name="plain")
+    build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE, camera=SMALL_CAMERA)
+    build_fixture_model(tmp_path, name="plain", camera=SMALL_CAMERA)
     app = create_app(make_settings(tmp_path, refine=enabled))
     with TestClient(app) as c:
         assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
@@ -330,7 +336,7 @@ def test_the_refine_setting_refines_the_poses_of_models_that_ship_a_mesh(
 def test_the_refine_rotation_and_parts_settings_reach_the_served_estimators(
     tmp_path: Path, rotation: bool, rounds: int, parts: bool
 ) -> None:
-    build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
+    build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE, camera=SMALL_CAMERA)
     settings = make_settings(tmp_path, refine=True, refine_rotation=rotation, refine_rotation_rounds=rounds,
                              refine_parts=parts)  # fmt: skip
     app = create_app(settings)
@@ -341,7 +347,7 @@ def test_the_refine_rotation_and_parts_settings_reach_the_served_estimators(
 
 
 def test_a_model_whose_mesh_cannot_be_read_does_not_load_when_refining(tmp_path: Path) -> None:
-    path = build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE)
+    path = build_fixture_model(tmp_path, name="meshed", mesh_file=MESH_FILE, camera=SMALL_CAMERA)
     (path.parent / MESH_FILE).write_text("not a mesh\n")
     app = create_app(make_settings(tmp_path, refine=True))
     with TestClient(app) as c:

@@ -22,6 +22,7 @@ from service.client import (
     PoseClient,
     RetryPolicy,
     ServiceUnavailableError,
+    camera_of,
     encode_image,
     pose_form,
 )
@@ -78,6 +79,25 @@ def test_encode_array_path_and_bytes(tmp_path: Path) -> None:
     assert encode_image(data)[2] == "image/png"
     with pytest.raises(ValueError, match="uint8"):
         encode_image(np.zeros((3, 4), np.float32))
+
+
+def test_camera_takes_a_matrix_with_optional_distortion_or_the_intrinsics() -> None:
+    K = np.array([[600.0, 0.0, 330.0], [0.0, 610.0, 250.0], [0.0, 0.0, 1.0]])
+    plain = Camera(fx=600, fy=610, cx=330, cy=250)
+    assert camera_of(K) == plain
+    assert camera_of(K.tolist()) == plain
+    assert camera_of({"fx": 600, "fy": 610, "cx": 330, "cy": 250}) == plain
+    assert camera_of(plain) is plain
+    distorted = camera_of((K, [-0.2, 0.05, 0.001, 0.002]))
+    assert (distorted.k1, distorted.k2, distorted.p1, distorted.p2, distorted.k3) == (-0.2, 0.05, 0.001, 0.002, 0.0)
+    assert camera_of((K.tolist(), np.array([-0.2, 0, 0, 0, 0.01]))).k3 == 0.01
+    assert Camera.model_validate_json(pose_form(camera=(K, [-0.2, 0, 0, 0]))["camera"]).k1 == -0.2
+    with pytest.raises(ValueError, match="no skew"):
+        camera_of([[600.0, 1.0, 330.0], [0.0, 610.0, 250.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(ValueError, match="no skew"):
+        camera_of(np.eye(4))
+    with pytest.raises(ValueError, match="4 or 5"):
+        camera_of((K, [0.1, 0.2]))
 
 
 def test_pose_form_fields() -> None:

@@ -56,3 +56,13 @@ def test_a_request_costs_its_decoding_and_every_objects_share() -> None:
     assert detect_cost([(PAPER, META)] * 2, 640, 480) == decode + 2 * windows(640, 480, 16, 8)
     big = request_cost([(PAPER, META)], 4096, 4096, CostQuery(detection=True))
     assert big > 50 * (one - decode)  # detection grows with the frame
+
+
+def test_detection_costs_the_frame_as_the_models_camera_sees_it() -> None:
+    fx, fy = META.camera.fx, META.camera.fy
+    native = object_cost(PAPER, META, 640, 480, CostQuery(detection=True, focal_px=(fx, fy)))
+    assert native == object_cost(PAPER, META, 640, 480, CostQuery(detection=True))
+    wide = object_cost(PAPER, META, 640, 480, CostQuery(detection=True, focal_px=(fx / 2, fy / 2)))
+    assert wide == windows(1280, 960, 16, 8) + 64 + REGION_PATCHES  # resized 2x up: four times the windows
+    long = object_cost(PAPER, META, 1920, 1080, CostQuery(detection=True, focal_px=(3 * fx, 3 * fy)))
+    assert long == windows(640, 360, 16, 8) + 64 + REGION_PATCHES

@@ -25,7 +25,7 @@ from service.pipeline.config import PAPER
 from service.pipeline.timing import Timings, stage
 from service.pipeline.types import Detection, PoseResult, Region
 from service.telemetry import Metrics
-from tests.onnx_fixture import FIXTURE_R_m2c, FIXTURE_t_m2c, fixture_metadata
+from tests.onnx_fixture import SMALL_CAMERA, FIXTURE_R_m2c, FIXTURE_t_m2c, fixture_metadata
 from tests.service.conftest import png_bytes
 
 
@@ -50,7 +50,7 @@ class FakeEstimator:
         self.calls: list[tuple[Any, ...]] = []
 
     def estimate(
-        self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None
+        self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None, distortion: Any = None
     ) -> tuple[list[PoseResult], Timings]:
         assert cancel is not None  # the engine always hands the request's deadline check
         cancel()
@@ -69,7 +69,9 @@ def served(
 ) -> Any:
     """A stand-in for ServedModel: what the engine reads of it."""
     estimator = FakeEstimator(list(poses), list(detections), timings or Timings())
-    return SimpleNamespace(name=name, model=SimpleNamespace(meta=fixture_metadata(name)), estimator=estimator)
+    return SimpleNamespace(
+        name=name, model=SimpleNamespace(meta=fixture_metadata(name, camera=SMALL_CAMERA)), estimator=estimator
+    )
 
 
 class FakeRegistry:
@@ -164,7 +166,7 @@ def test_pose_pairs_each_pose_with_its_intrinsics_sorts_them_and_sums_the_timing
     assert isinstance(answer, Answer)
     assert [(f.name, f.pose.score) for f in answer.poses] == [("a", 0.9), ("b", 0.5), ("a", 0.2)]
     for f in answer.poses:  # no K asked for: each model's training camera
-        np.testing.assert_array_equal(f.K, fixture_metadata(f.name).camera.K())
+        np.testing.assert_array_equal(f.K, SMALL_CAMERA.K())
         np.testing.assert_array_equal(f.corners_3d, fixture_metadata(f.name).corners_3d())
     assert answer.timings == Timings(infer_ms=4.0, pnp_ms=2.0, refine_ms=4.0)
     assert answer.objects == ["a", "b"]
@@ -239,6 +241,23 @@ def test_each_object_is_drawn_in_its_own_colour() -> None:
     assert (rgb == palette_colour(0)).all(axis=2).sum() == 0
 
 
+def test_the_overlay_of_a_distorted_camera_draws_the_box_through_the_lens() -> None:
+    image = np.zeros((480, 640, 3), np.uint8)
+    meta = fixture_metadata("can")
+    t = (150.0, 100.0, 700.0)  # off the axis, where the lens moves the box by pixels
+    dist = np.array([-0.3, 0.0, 0.0, 0.0, 0.0])
+
+    def drawn(d: Any) -> Any:
+        found = Found("can", pose(t), meta.camera.K(), meta.corners_3d(), d)
+        png = overlay_png(Answer(image, [found], [], Timings(), 0.0, 0.0, ["can"]))
+        ys, xs = np.nonzero(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).max(axis=2))
+        return np.array([np.median(xs), np.median(ys)])
+
+    pinhole, lens = drawn(None), drawn(dist)
+    centre = np.array([meta.camera.cx, meta.camera.cy])
+    assert np.linalg.norm(lens - centre) < np.linalg.norm(pinhole - centre) - 3  # barrel: pulled to the centre
+
+
 # --- cost, deadline, cancellation -----------------------------------------------------------------------------------
 
 
@@ -266,7 +285,9 @@ def test_a_cancelled_request_runs_nothing() -> None:
 
 def test_a_deadline_passed_is_counted_and_raised() -> None:
     class Slow(FakeEstimator):
-        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+        def estimate(
+            self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None, distortion: Any = None
+        ) -> Any:
             assert cancel is not None
             time.sleep(0.05)
             cancel()
@@ -284,12 +305,16 @@ def test_one_objects_failure_stops_the_others() -> None:
     stopped = threading.Event()
 
     class Failing(FakeEstimator):
-        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+        def estimate(
+            self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None, distortion: Any = None
+        ) -> Any:
             time.sleep(0.05)
             raise InvalidFieldError("bad", field="x")
 
     class Patient(FakeEstimator):
-        def estimate(self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None) -> Any:
+        def estimate(
+            self, image: NDArray[np.uint8], *args: Any, cancel: Callable[[], None] | None = None, distortion: Any = None
+        ) -> Any:
             assert cancel is not None
             for _ in range(1000):  # at most 10 s
                 try:

@@ -12,16 +12,16 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.model import MODEL_FILE
 from service.registry import public_reason
-from tests.onnx_fixture import MESH_FILE, build_fixture_model
+from tests.onnx_fixture import MESH_FILE, SMALL_CAMERA, build_fixture_model
 from tests.service.conftest import LOAD_TIMEOUT_S, make_settings, registry
 
 
 def broken_models(root: Path) -> Path:
     """``good`` (fine), ``corrupt`` (garbage ONNX), ``meshless`` (names a mesh that is missing, refinement on)."""
-    build_fixture_model(root, "good")
+    build_fixture_model(root, "good", camera=SMALL_CAMERA)
     (root / "corrupt").mkdir(parents=True)
     (root / "corrupt" / MODEL_FILE).write_bytes(b"definitely not an onnx file")
-    path = build_fixture_model(root, "meshless", mesh_file=MESH_FILE)
+    path = build_fixture_model(root, "meshless", mesh_file=MESH_FILE, camera=SMALL_CAMERA)
     (path.parent / MESH_FILE).unlink()
     return root
 

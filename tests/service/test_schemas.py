@@ -50,10 +50,14 @@ def test_camera_and_region_validation() -> None:
     for bad in (
         {"fx": 0, "fy": 1, "cx": 0, "cy": 0},
         {"fx": 1, "fy": 1, "cx": 0},
-        {"fx": 1, "fy": 1, "cx": 0, "cy": 0, "k1": 0},
+        {"fx": 1, "fy": 1, "cx": 0, "cy": 0, "k4": 0},  # only OpenCV's k1, k2, p1, p2, k3
+        {"fx": 1, "fy": 1, "cx": 0, "cy": 0, "k1": float("nan")},
+        {"fx": 1, "fy": 1, "cx": 0, "cy": 0, "p2": 1e4},
     ):
         with pytest.raises(ValidationError):
             Camera.model_validate(bad)
+    distorted = Camera.model_validate({"fx": 1, "fy": 1, "cx": 0, "cy": 0, "k1": -0.2, "p1": 1e-3})
+    assert (distorted.k1, distorted.k2, distorted.p1, distorted.p2, distorted.k3) == (-0.2, 0.0, 1e-3, 0.0, 0.0)
     assert Region(x=-5, y=-5, w=10, h=10).x == -5
     with pytest.raises(ValidationError):
         Region(x=0, y=0, w=0, h=1)

@@ -53,6 +53,12 @@ def test_zoom_factor_is_the_distance_ratio_clipped_and_the_bias_divides_out() ->
     assert zoom_factor([0.0, 0.0, 9000.0], 1000.0, 2.0) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="max_zoom"):
         zoom_factor([0.0, 0.0, 800.0], 1000.0, 0.5)
+    # an image of twice the calibration camera's focal length shows the object twice as large: half the zoom,
+    # the distance ratio clipped before the focal ratio applies
+    assert zoom_factor([0.0, 0.0, 800.0], 1000.0, 2.0, focal_ratio=0.5) == pytest.approx(0.4)
+    assert zoom_factor([0.0, 0.0, 9000.0], 1000.0, 2.0, focal_ratio=0.5) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="focal_ratio"):
+        zoom_factor([0.0, 0.0, 800.0], 1000.0, 2.0, focal_ratio=0.0)
     np.testing.assert_allclose(debiased_translation([0.0, 0.0, 1050.0], 0.05), [0.0, 0.0, 1000.0])
     with pytest.raises(ValueError, match="exceed -1"):
         debiased_translation([0.0, 0.0, 1.0], -1.0)

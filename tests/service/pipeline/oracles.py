@@ -18,6 +18,7 @@ from service.pipeline.types import PoseResult, Region
 from service.ply import TriangleMesh
 from service.sampling import random_centres
 from service.silhouette import Window, coverage, projected_vertices
+from service.undistort import distort_points, undistort_points
 from tests.onnx_fixture import BOX_FACES, fixture_metadata
 
 W, H = 640, 480
@@ -60,10 +61,14 @@ def patch_centres(patches: NDArray[np.float32], meta: ModelMetadata) -> NDArray[
 
 def target_heatmaps(centres: NDArray[np.int64], corners_xy: NDArray[np.float64], meta: ModelMetadata) -> NDArray:
     """Ideal targets ``(N, 8, h, w)``: unit-mass Gaussians (std ``sigma_px``) at each corner's offset."""
+    return offset_targets(corners_xy[None, :, :] - centres[:, None, :].astype(np.float64), meta)
+
+
+def offset_targets(off: NDArray[np.float64], meta: ModelMetadata) -> NDArray:
+    """Ideal targets ``(N, 8, h, w)`` for the corner offsets ``off`` (N, 8, 2) px from each patch centre."""
     grid = HeatmapGrid(meta.heatmap_height, meta.heatmap_width, meta.heatmap_scale_px)
     sigma = meta.sigma_px / meta.heatmap_scale_px
-    n = len(centres)
-    off = corners_xy[None, :, :] - centres[:, None, :].astype(np.float64)  # (N, 8, 2)
+    n = len(off)
     rc = grid.offset_to_cell(off.reshape(-1, 2)).reshape(n, 8, 2)
     gr = np.exp(-0.5 * ((np.arange(grid.height)[None, None, :] - rc[:, :, 0:1]) / sigma) ** 2)
     gc = np.exp(-0.5 * ((np.arange(grid.width)[None, None, :] - rc[:, :, 1:2]) / sigma) ** 2)
@@ -175,3 +180,73 @@ def object_scene(meta: ModelMetadata, R: NDArray, t: NDArray) -> tuple[NDArray[n
     box = (region.x, region.y, region.w, region.h)
     centres = random_centres(box, (W, H), 64, HeatmapGrid(64, 64, 4), np.random.default_rng(0))
     return image_with_object(meta, R, t), region, centres
+
+
+RAY_GAIN = 100.0
+"""Levels per unit of normalised image coordinate in :func:`ray_image` (128 on the optical axis)."""
+
+
+def ray_image(
+    meta: ModelMetadata,
+    R: NDArray,
+    t: NDArray,
+    K: NDArray,
+    size: tuple[int, int],
+    dist: NDArray | None = None,
+) -> NDArray[np.uint8]:
+    """The scene of the object at ``(R, t)`` through the camera ``K`` (3, 3) with distortion ``dist`` at ``size``
+    ``(W, H)``: each pixel encodes the ray it sees, ``128 + RAY_GAIN * (x/z, y/z)`` in red and green (dithered),
+    and blue says whether it sees the object (200) or not (40). The encoding is linear in the ray, so it survives
+    any resampling that keeps the rays: a resize, a crop, an undistortion."""
+    W, H = size
+    v, u = np.mgrid[0:H, 0:W]
+    px = np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
+    if dist is not None:
+        px = undistort_points(px, K, dist)
+    rays = np.column_stack([px, np.ones(len(px))]) @ np.linalg.inv(K).T
+    rng = np.random.default_rng(0)
+    rg = 128.0 + RAY_GAIN * rays[:, :2] + rng.uniform(-0.5, 0.5, (len(px), 2))
+    corners = project(meta.corners_3d(), K, R, t)
+    if dist is not None:
+        corners = distort_points(corners, K, dist)
+    mask = np.zeros((H, W), np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(np.rint(corners).astype(np.int32)), 1)
+    blue = np.where(mask.ravel() > 0, 200.0, 40.0)
+    out = np.column_stack([rg, blue]).reshape(H, W, 3)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+class RayOracle:
+    """A perfect network of the model's own camera on :func:`ray_image` scenes: from a patch it reads the ray of
+    its centre (a plane fitted to the red and green ramps) and answers with the ideal targets of the corners of
+    the object at ``(R, t)`` as the model's camera (focal ``meta.camera``) sees them from that ray. Like a trained
+    network it knows one focal length: a frame of another camera, not resampled, gets offsets of the wrong scale.
+    Patches off the object (blue) get uniform maps."""
+
+    def __init__(self, meta: ModelMetadata, R: NDArray, t: NDArray) -> None:
+        self.meta = meta
+        X = meta.corners_3d() @ np.asarray(R).T + np.asarray(t)
+        self.corner_rays = X[:, :2] / X[:, 2:3]  # (8, 2)
+
+    def __call__(self, patches: NDArray[np.float32]) -> NDArray[np.float32]:
+        m = self.meta
+        P = m.patch_size
+        px = (
+            patches * np.asarray(STD, np.float32).reshape(1, 3, 1, 1) + np.asarray(MEAN, np.float32).reshape(1, 3, 1, 1)
+        ) * 255.0
+        offs = np.arange(P, dtype=np.float64) - P // 2
+        dv, du = np.meshgrid(offs, offs, indexing="ij")
+        design = np.stack([np.ones(P * P), du.ravel(), dv.ravel()], axis=1)
+        valid = px[:, 2].reshape(len(px), -1) > 20  # padding outside the frame is black
+        rays = np.empty((len(px), 2))
+        for i in range(len(px)):
+            A = design[valid[i]]
+            for ch in range(2):
+                coef, *_ = np.linalg.lstsq(A, px[i, ch].reshape(-1)[valid[i]], rcond=None)
+                rays[i, ch] = (coef[0] - 128.0) / RAY_GAIN
+        focal = np.array([m.camera.fx, m.camera.fy])
+        off = (self.corner_rays[None, :, :] - rays[:, None, :]) * focal  # (N, 8, 2) px in the model's camera
+        out = offset_targets(off, m)
+        on_object = px[:, 2, P // 2, P // 2] > 120
+        out[~on_object] = 1.0 / (m.heatmap_height * m.heatmap_width)
+        return out

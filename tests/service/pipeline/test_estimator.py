@@ -171,18 +171,6 @@ def test_same_seed_same_result(pose: tuple[NDArray, NDArray]) -> None:
     assert a[0].score == b[0].score
 
 
-def test_explicit_intrinsics_are_used(pose: tuple[NDArray, NDArray]) -> None:
-    meta = linemod_meta()
-    R, t = pose
-    est = PoseEstimator(meta, Oracle(meta, R, t))
-    K2 = meta.camera.K().copy()
-    K2[0, 0] *= 2.0
-    K2[1, 1] *= 2.0
-    (res,), _ = est.estimate(coordinate_image(), K=K2, region=centred_region(meta, R, t), seed=1)
-    # the same image points seen with a doubled focal length put the object twice as far away
-    assert res.t_m2c[2] == pytest.approx(2.0 * t[2], rel=0.02)
-
-
 def test_wrong_predict_output_is_a_typed_error() -> None:
     meta = linemod_meta()
     est = PoseEstimator(meta, lambda x: np.zeros((len(x), 8, 32, 32), np.float32))

@@ -15,7 +15,7 @@ from service.metadata import ModelMetadata, RescaleCalibration
 from service.pipeline.config import PipelineConfig
 from service.pipeline.estimator import CalibrationMismatchError, PoseEstimator
 from service.pipeline.rescale import Rescaler
-from service.pipeline.types import Region
+from service.pipeline.types import PoseResult, Region
 from service.pnp import PnPConfig
 from tests.service.pipeline.oracles import MEAN, STD, coordinate_image, linemod_meta
 
@@ -181,3 +181,24 @@ def test_a_calibrated_model_gets_the_rescale_stage_measured_with_its_aggregation
     with pytest.raises(CalibrationMismatchError, match="'median' aggregation, not 'mean'"):
         PoseEstimator(median, ScaleOracle(median, R, t), PipelineConfig(rescale=True))
     PoseEstimator(median, ScaleOracle(median, R, t))  # a calibration not run is not checked
+
+
+def test_the_zoom_counts_the_cameras_focal_length(pose: tuple[NDArray, NDArray]) -> None:
+    """Called in a camera of twice the model's focal length, the window is zoomed half as much: the object is
+    shown as the model's camera would show it at the calibrated distance."""
+    R, t = pose
+    meta = calibrated(linemod_meta(), distance_mm=float(np.linalg.norm(t)))
+    seen: list[NDArray] = []
+
+    class Recording:
+        meta = linemod_meta()
+
+        def __call__(self, view: NDArray, K_view: NDArray, *args: object) -> None:
+            seen.append(K_view)
+
+    assert meta.rescale is not None
+    rescaler = Rescaler(meta.rescale, Recording())  # type: ignore[arg-type]
+    K2 = meta.camera.K() @ np.diag([2.0, 2.0, 1.0])
+    first = PoseResult(R, t, np.zeros((8, 2)), 1.0, 8, Region(0, 0, 640, 480))
+    assert rescaler(np.zeros((480, 640, 3), np.uint8), K2, first, 16, np.random.default_rng(0)) is first
+    np.testing.assert_allclose(seen[0][0, 0], meta.camera.fx, rtol=0.01)

@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 from numpy.typing import NDArray
 
 from service.schemas import DetectResponse, PoseResponse
-from tests.onnx_fixture import LINEMOD_CAMERA, FIXTURE_t_m2c
-from tests.service.conftest import SQUARE, jpeg_bytes, png_bytes
+from tests.onnx_fixture import SMALL_CAMERA, FIXTURE_t_m2c
+from tests.service.conftest import SQUARE, jpeg_bytes, png_bytes, synthetic_image
 
 REGION = {"x": 100, "y": 60, "w": 120, "h": 120}
 
@@ -85,16 +85,27 @@ def test_same_seed_same_pose_other_seed_other_sampling(client: TestClient, image
     assert a["instances"][0]["corners_2d"] != c["instances"][0]["corners_2d"]
 
 
-def test_camera_field_is_used_doubling_the_focal_length_doubles_the_depth(client: TestClient, image_png: bytes) -> None:
-    cam = LINEMOD_CAMERA
-    base = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
-    doubled = {**base, "fx": 2 * cam.fx, "fy": 2 * cam.fy}
-    z1 = post_pose(client, image_png, objects="ape", region=REGION, seed=1, camera=base).json()
-    z2 = post_pose(client, image_png, objects="ape", region=REGION, seed=1, camera=doubled).json()
-    default = post_pose(client, image_png, objects="ape", region=REGION, seed=1).json()
-    d1, d2 = z1["instances"][0]["t_mm"][2], z2["instances"][0]["t_mm"][2]
-    assert 1.8 < d2 / d1 < 2.2  # about twice as far (exactly only under weak perspective)
-    assert default["instances"][0]["t_mm"] == pytest.approx(z1["instances"][0]["t_mm"])
+def test_the_same_scene_through_twice_the_focal_length_gives_the_same_pose_in_the_callers_pixels(
+    client: TestClient, image_png: bytes
+) -> None:
+    """The frame enlarged 2x is the scene through a camera of twice the focal length (``K' = S K``): the service
+    sees it in the model's camera, so the pose is the native one and the corners and region come back in the
+    enlarged frame's pixels. Without the camera such a frame is refused (it is not the training camera's)."""
+    cam = SMALL_CAMERA
+    native = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
+    big = png_bytes(cv2.resize(synthetic_image(), (640, 480), interpolation=cv2.INTER_LINEAR))
+    doubled = {"fx": 2 * cam.fx, "fy": 2 * cam.fy, "cx": 2 * cam.cx + 0.5, "cy": 2 * cam.cy + 0.5}
+    region2 = {k: 2 * v for k, v in REGION.items()}
+    a = post_pose(client, image_png, objects="ape", region=REGION, seed=1, camera=native).json()["instances"][0]
+    r = post_pose(client, big, objects="ape", region=region2, seed=1, camera=doubled)
+    assert r.status_code == 200, r.text
+    b = r.json()["instances"][0]
+    default = post_pose(client, image_png, objects="ape", region=REGION, seed=1).json()["instances"][0]
+    assert default["t_mm"] == pytest.approx(a["t_mm"])  # no camera: the model's, for an image of its size
+    assert np.linalg.norm(np.subtract(b["t_mm"], a["t_mm"])) < 0.01 * np.linalg.norm(a["t_mm"])
+    np.testing.assert_allclose(b["corners_2d"], 2 * np.asarray(a["corners_2d"]) + 0.5, atol=2.0)
+    assert b["region"] == region2
+    assert_error(post_pose(client, big, objects="ape", region=region2, seed=1), 422, "invalid_field")
 
 
 def test_pose_with_detection_on_every_model(client: TestClient, image_png: bytes) -> None:

@@ -73,6 +73,50 @@ def test_camera_numbers_are_finite_in_range_and_numbers(client: TestClient, imag
 
 
 @pytest.mark.parametrize(
+    ("camera", "field"),
+    [
+        ('{"fx": 500, "fy": 500, "cx": 160, "cy": 120, "k1": 1e999}', "camera.k1"),
+        ('{"fx": 500, "fy": 500, "cx": 160, "cy": 120, "p1": "0.1"}', "camera.p1"),
+        ('{"fx": 500, "fy": 500, "cx": 160, "cy": 120, "k3": 1e9}', "camera.k3"),
+        ('{"fx": 500, "fy": 500, "cx": 160, "cy": 120, "k4": 0.1}', "camera.k4"),
+        ('{"fx": 500, "fy": 500, "cx": 961, "cy": 120}', "camera.cx"),  # more than the image's width off it
+        ('{"fx": 500, "fy": 500, "cx": 160, "cy": -240.5}', "camera.cy"),
+        ('{"fx": 1, "fy": 1, "cx": 160, "cy": 120}', "camera.fx"),  # a view of 330 000 x 250 000 px: refused
+    ],
+)
+def test_distortion_and_a_principal_point_far_off_the_image_are_422_naming_the_field(
+    client: TestClient, image_png: bytes, camera: str, field: str
+) -> None:
+    r = form(client, image_png, objects="ape", camera=camera)
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["code"] == "invalid_field"
+    assert field in {body.get("field")} | {p["field"] for p in body.get("problems", [])}, body
+    edge = '{"fx": 500, "fy": 500, "cx": 640, "cy": -240, "k1": -0.2, "p2": 0.001}'  # within one image size
+    assert form(client, image_png, objects="ape", camera=edge, region=REGION).status_code == 200
+
+
+def test_a_region_too_small_in_the_models_camera_is_422(client: TestClient, image_png: bytes) -> None:
+    """A focal length 20x the model's shrinks a 40 px region to 2 px in the model's camera: refused, not a 500."""
+    camera = json.dumps({"fx": 20 * 572.4, "fy": 20 * 573.6, "cx": 160, "cy": 120})
+    r = form(client, image_png, objects="ape", camera=camera, region='{"x": 140, "y": 100, "w": 40, "h": 40}')
+    invalid(r, "region")
+    assert "model 'ape'" in r.json()["error"]
+
+
+def test_an_image_of_another_size_than_the_training_camera_needs_a_camera(client: TestClient) -> None:
+    """The default camera applies only to an image of its size: anything else is a 422 that says what to send."""
+    ok, buf = cv2.imencode(".png", np.zeros((480, 640, 3), np.uint8))
+    assert ok
+    r = form(client, buf.tobytes(), objects="ape", region=REGION)
+    invalid(r, "camera")
+    assert "640x480" in r.json()["error"]
+    assert "send camera" in r.json()["error"]
+    camera = json.dumps({"fx": 572.4, "fy": 573.6, "cx": 319.5, "cy": 239.5})
+    assert form(client, buf.tobytes(), objects="ape", region=REGION, camera=camera).status_code == 200
+
+
+@pytest.mark.parametrize(
     "camera",
     [
         {"fx": float("inf"), "fy": 500, "cx": 160, "cy": 120},
@@ -155,9 +199,10 @@ def test_a_huge_frame_is_refused_for_detection_but_served_with_a_region(client: 
     ok, buf = cv2.imencode(".png", np.zeros((4096, 4096, 3), np.uint8))
     assert ok
     big = buf.tobytes()
-    r = form(client, big, objects="ape")
+    camera = json.dumps({"fx": 572.4, "fy": 573.6, "cx": 2047.5, "cy": 2047.5})
+    r = form(client, big, objects="ape", camera=camera)
     assert (r.status_code, r.json()["code"]) == (413, "too_costly")
     assert r.json()["cost"] > r.json()["max_cost"]
     d = form(client, big, path="/detect", objects="ape,can")
     assert (d.status_code, d.json()["code"]) == (413, "too_costly")
-    assert form(client, big, objects="ape", region=REGION).status_code == 200
+    assert form(client, big, objects="ape", region=REGION, camera=camera).status_code == 200

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from service.cli import SUBCOMMANDS
-from tests.onnx_fixture import MESH_FILE, build_fixture_model
+from tests.onnx_fixture import MESH_FILE, SMALL_CAMERA, build_fixture_model
 from tests.service.conftest import png_bytes, synthetic_image
 from training.bench.cli import build_parser, main, plan_from_args
 from training.bench.servers import read_rss_mib
@@ -18,10 +18,10 @@ from training.bench.servers import read_rss_mib
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``ape`` (with a mesh and a sample image) and ``can``."""
+    """``ape`` (with a mesh and a sample image) and ``can``, both of the sample images' camera (320 x 240)."""
     root = tmp_path_factory.mktemp("models")
-    ape = build_fixture_model(root, "ape", obj_id=1, mesh_file=MESH_FILE)
-    build_fixture_model(root, "can", obj_id=4)
+    ape = build_fixture_model(root, "ape", obj_id=1, mesh_file=MESH_FILE, camera=SMALL_CAMERA)
+    build_fixture_model(root, "can", obj_id=4, camera=SMALL_CAMERA)
     (ape.parent / "samples").mkdir()
     (ape.parent / "samples" / "a.png").write_bytes(png_bytes(synthetic_image()))
     (ape.parent / "samples" / "b.png").write_bytes(png_bytes(synthetic_image()))

@@ -68,7 +68,8 @@ def test_warped_hypotheses_score_as_the_silhouettes_drawn_there() -> None:
 
 def test_the_distance_field_of_a_factor_is_the_subpixel_distance_and_needs_a_factor_of_one_or_more() -> None:
     cover = disc_cover((19.3, 20.6), 11.0)
-    np.testing.assert_array_equal(subpixel_distance_field(3)(cover), subpixel_signed_distance(cover, 3))
+    # OpenCV's parallel kernels may round the last bit differently from call to call
+    np.testing.assert_allclose(subpixel_distance_field(3)(cover), subpixel_signed_distance(cover, 3), atol=1e-5)
     np.testing.assert_array_equal(subpixel_distance_field(1)(cover), signed_distance(cover))
     for bad in (0, -2):
         with pytest.raises(ValueError, match="at least 1"):
