@@ -1,4 +1,5 @@
-"""Patch-level augmentation: HSV jitter and small affine perturbations about the patch centre.
+"""Patch-level augmentation: HSV jitter and small affine perturbations about the patch centre, and (off by
+default) a frame's crop through the camera effects of :mod:`training.sensor` first (:func:`sensor_crop`).
 
 An affine perturbation ``M`` (2, 2) (rotation by a small angle times a scale close to 1) warps the
 image about the patch centre ``c``: the output patch shows the source point ``c + M^-1 d`` at offset
@@ -8,11 +9,13 @@ image about the patch centre ``c``: the output patch shows the source point ``c 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from training.sensor import EFFECTS, SensorConfig, apply_sensor
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,10 @@ class AugmentConfig:
         rotation_deg: in-plane rotation about the patch centre up to ± this.
         scale_range: isotropic scale about the patch centre in this range.
         noise_std: std of additive Gaussian pixel noise (0-255 units), drawn per patch in [0, noise_std].
+        sensor_probability: chance that a training frame's crop goes through every camera effect of
+            :mod:`training.sensor` (parameters drawn from ``sensor``) before its patches are cut (:func:`sensor_crop`);
+            0 draws nothing, so a run without it draws the same batches as before the option existed.
+        sensor: the camera effects' ranges.
     """
 
     hue_shift_deg: float = 10.0
@@ -34,6 +41,12 @@ class AugmentConfig:
     rotation_deg: float = 10.0
     scale_range: tuple[float, float] = (0.9, 1.1)
     noise_std: float = 4.0
+    sensor_probability: float = 0.0
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.sensor_probability <= 1.0:
+            raise ValueError(f"sensor_probability must be in [0, 1], got {self.sensor_probability}")
 
 
 NO_AUGMENTATION = AugmentConfig(
@@ -44,6 +57,15 @@ NO_AUGMENTATION = AugmentConfig(
     scale_range=(1.0, 1.0),
     noise_std=0.0,
 )
+
+
+def sensor_crop(rgb: NDArray[np.uint8], rng: np.random.Generator, cfg: AugmentConfig) -> NDArray[np.uint8]:
+    """A frame's crop ``(h, w, 3)`` uint8 through the camera effects (:func:`training.sensor.apply_sensor`) with
+    chance ``cfg.sensor_probability``; the crop's centre stands for the image's centre (vignetting). With
+    probability 0 the crop itself, and ``rng`` is not drawn from."""
+    if cfg.sensor_probability <= 0.0 or rng.random() >= cfg.sensor_probability:
+        return rgb
+    return apply_sensor(rgb, rng, EFFECTS, cfg.sensor)
 
 
 def random_affines(n: int, rng: np.random.Generator, cfg: AugmentConfig) -> NDArray[np.float64]:

@@ -8,7 +8,9 @@ crop pixels. :class:`PatchBatches` draws whole batches from it in DataLoader wor
   visible box grown by ``near_margin_px`` (object border, background, occluders);
 * patches are cut with the runtime's footprint (``service.patches``) after a small random affine
   perturbation about their centre (:mod:`training.augment`; the corner offsets are transformed with
-  it), then HSV-jittered and normalised with ``service.patches.normalise``;
+  it), then HSV-jittered and normalised with ``service.patches.normalise``; with
+  ``AugmentConfig.sensor_probability`` a frame's crop first goes through the camera effects of
+  :mod:`training.sensor`;
 * targets (:mod:`training.targets`): Gaussians when the patch overlaps the visible mask by at least
   ``min_overlap`` of its area, the uniform map otherwise;
 * ``background_photo_fraction`` of each batch comes from background photographs (uniform targets).
@@ -29,7 +31,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from service.geometry import project
 from service.patches import normalise
-from training.augment import AugmentConfig, hsv_jitter, random_affines, warp_offsets, warp_patches
+from training.augment import AugmentConfig, hsv_jitter, random_affines, sensor_crop, warp_offsets, warp_patches
 from training.backgrounds import PHOTO_POOLS, load_photo
 from training.bop import BopDataset
 from training.network import NetworkConfig
@@ -209,7 +211,7 @@ def sample_batch(
         crop = pool.crops[int(fi)]
         centres = sample_centres(crop, int(n), cfg.on_mask_fraction, rng)
         M = random_affines(int(n), rng, cfg.augment)
-        patches.append(warp_patches(crop.rgb, centres, M, P))
+        patches.append(warp_patches(sensor_crop(crop.rgb, rng, cfg.augment), centres, M, P))
         offsets.append(warp_offsets(crop.corners_2d[None] - centres[:, None, :].astype(np.float64), M))
         on.append(mask_overlap_fraction(crop.mask_visib, centres, P) >= cfg.min_overlap)
     if n_bg:

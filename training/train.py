@@ -321,7 +321,9 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
         batch_size=args.batch_size,
         frames_per_batch=args.frames_per_batch,
         background_photo_fraction=args.background_fraction,
-        augment=NO_AUGMENTATION if args.no_augment else AugmentConfig(rotation_deg=args.rotation_deg),
+        augment=NO_AUGMENTATION
+        if args.no_augment
+        else AugmentConfig(rotation_deg=args.rotation_deg, sensor_probability=args.sensor_probability),
     )
     pool = FramePool.from_bop(
         dataset, args.object, info.corners_3d(), symmetry, sampling.near_margin_px, net_cfg.patch_size,
@@ -399,6 +401,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument(
         "--rotation-deg", type=float, default=AugmentConfig.rotation_deg,
         help=f"patch in-plane rotation augmentation, ± degrees (default {AugmentConfig.rotation_deg:g})",
+    )  # fmt: skip
+    p.add_argument(
+        "--sensor-probability", type=float, default=AugmentConfig.sensor_probability, metavar="P",
+        help="chance that a training frame goes through the camera effects of training.sensor (white balance, "
+        f"exposure, gamma, vignetting, noise, blur, JPEG) before its patches are cut "
+        f"(default {AugmentConfig.sensor_probability:g}: off)",
     )  # fmt: skip
     p.add_argument("--frames-per-batch", type=int, default=SamplingConfig.frames_per_batch)
     p.add_argument("--background-fraction", type=float, default=SamplingConfig.background_photo_fraction)

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+ColourNormalisation = Literal["none", "grey_world", "rank"]
+"""How the window's colours are normalised before they are quantised
+(:func:`service.refinement.score.normalise_colours`)."""
+COLOUR_NORMALISATIONS: tuple[ColourNormalisation, ...] = ("none", "grey_world", "rank")
 
 MIN_SILHOUETTE_PX = 50.0
 """Silhouettes covering fewer pixels (in the search's resolution) are too small to refine."""
@@ -23,6 +29,9 @@ class RefineConfig:
         exclusion_px: pixels nearer the hypothesis' boundary than this count in neither region (module docstring).
         colour_levels: quantisation levels per RGB channel (a power of two up to 256).
         blur_sigma_px: Gaussian blur of the image before quantisation (0: none).
+        colour_normalisation: the window's colours normalised before quantisation: ``"none"``, ``"grey_world"``
+            (each channel scaled to the window's grey mean: undoes a white balance) or ``"rank"`` (each channel
+            equalised over the window: undoes any increasing per-channel curve, gains, exposure, gamma).
         supersample: fill factor of the silhouette (:func:`service.silhouette.coverage`).
         scale_range: ``k`` stays within ``[1 - scale_range, 1 + scale_range]``.
         shift_range_px: each shift stays within ``+-shift_range_px``.
@@ -49,6 +58,7 @@ class RefineConfig:
     exclusion_px: float = 0.75
     colour_levels: int = 32
     blur_sigma_px: float = 1.0
+    colour_normalisation: ColourNormalisation = "none"
     supersample: int = 4
     scale_range: float = 0.14
     shift_range_px: float = 8.0
@@ -78,6 +88,10 @@ class RefineConfig:
                 raise ValueError(
                     f"colour_levels and part_colour_levels must be powers of two in [2, 256], got {levels}"
                 )
+        if self.colour_normalisation not in COLOUR_NORMALISATIONS:
+            raise ValueError(
+                f"colour_normalisation must be one of {COLOUR_NORMALISATIONS}, got {self.colour_normalisation!r}"
+            )
         if self.part_weight < 0:
             raise ValueError(f"invalid refine config {self}")
         positive_counts = (

@@ -5,8 +5,10 @@ its boundary: weight ``clip(s - m + 1/2, 0, 1)`` inside and ``clip(-s - m + 1/2,
 within about ``m = exclusion_px`` of the boundary count in neither region and the weights move continuously with
 the hypothesis. The split's score is its colour separation, ``sum_{region} sum_{colour} n log(n / N_region)``
 over colours quantised per channel (:func:`colour_codes`): ``-N`` times the entropy of the colour given the
-region. With the mesh's parts of one colour, the information the part map carries about the colours inside is
-added, per pixel and times the pose's silhouette area (:class:`SilhouetteScore`).
+region. The window's colours may first be normalised (:func:`normalise_colours`) so that what a camera does to
+them per channel (white balance, exposure, tone curve) changes the bins less. With the mesh's parts of one
+colour, the information the part map carries about the colours inside is added, per pixel and times the pose's
+silhouette area (:class:`SilhouetteScore`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,25 @@ from numpy.typing import NDArray
 
 DistanceField = Callable[[NDArray[np.float32]], NDArray[np.float32]]
 """A silhouette's coverage ``(H, W)`` -> per pixel its signed distance (px) to the boundary, positive inside."""
+
+
+def normalise_colours(image_rgb: NDArray[np.uint8], mode: str) -> NDArray[np.uint8]:
+    """``image_rgb`` (H, W, 3) uint8 normalised per channel over the whole image (a new array unless ``"none"``).
+
+    ``"none"``: unchanged. ``"grey_world"``: channel ``c`` times ``mean / mean_c`` (``mean``: the mean of the three
+    channels' means), so that a per-channel gain cancels up to a common factor (and clipping). ``"rank"``: each
+    channel histogram equalised (``cv2.equalizeHist``: a value's output is its rank in the channel), so that any
+    increasing per-channel curve cancels (up to ties and clipping).
+    """
+    if mode == "none":
+        return image_rgb
+    if mode == "rank":
+        return np.stack([cv2.equalizeHist(np.ascontiguousarray(image_rgb[..., c])) for c in range(3)], axis=-1)
+    if mode == "grey_world":
+        means = image_rgb.reshape(-1, 3).astype(np.float64).mean(axis=0)
+        gains = means.mean() / np.maximum(means, 1e-6)
+        return np.clip(np.rint(image_rgb * gains), 0, 255).astype(np.uint8)
+    raise ValueError(f"unknown colour normalisation {mode!r}")
 
 
 def colour_codes(image_rgb: NDArray[np.uint8], levels: int, blur_sigma_px: float) -> NDArray[np.int64]:

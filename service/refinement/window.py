@@ -17,7 +17,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.ply import TriangleMesh
 from service.refinement.config import MIN_SILHOUETTE_PX, RefineConfig, TooSmallToRefineError
-from service.refinement.score import DistanceField, SilhouetteScore, colour_codes, signed_distance
+from service.refinement.score import (
+    DistanceField,
+    SilhouetteScore,
+    colour_codes,
+    normalise_colours,
+    signed_distance,
+)
 from service.silhouette import Window, bounding_window, coverage, coverage_and_parts, front_facing, projected_vertices
 
 
@@ -92,6 +98,7 @@ def search_window(
     crop = np.ascontiguousarray(image_rgb[outer.y0 : outer.y1, outer.x0 : outer.x1])
     if f < 1.0:
         crop = np.asarray(cv2.resize(crop, (reduced.x1, reduced.y1), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    crop = normalise_colours(crop, config.colour_normalisation)
     codes = colour_codes(crop, config.colour_levels, config.blur_sigma_px * f)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
     domain = cv2.dilate((cover > 0.5).astype(np.uint8), kernel).astype(bool)

@@ -1,10 +1,19 @@
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from service.patches import extract_patches
-from training.augment import NO_AUGMENTATION, AugmentConfig, hsv_jitter, random_affines, warp_offsets, warp_patches
+from training.augment import (
+    NO_AUGMENTATION,
+    AugmentConfig,
+    hsv_jitter,
+    random_affines,
+    sensor_crop,
+    warp_offsets,
+    warp_patches,
+)
 from training.backgrounds import PHOTO_POOLS
 from training.bop import BopDataset
 from training.network import preset
@@ -136,3 +145,31 @@ def test_corner_reachability_counts_corners_inside_the_heatmap() -> None:
     assert corner_reachability(pool, NET, np.random.default_rng(0)) == 1.0
     pool = FramePool([FrameCrop(np.zeros((100, 100, 3), np.uint8), mask, far, box)])
     assert corner_reachability(pool, NET, np.random.default_rng(0)) == 0.5
+
+
+def test_sensor_crop_is_off_by_default_and_draws_nothing() -> None:
+    rgb = np.random.default_rng(0).integers(0, 255, (40, 50, 3), dtype=np.uint8)
+    rng = np.random.default_rng(9)
+    assert sensor_crop(rgb, rng, AugmentConfig()) is rgb
+    assert rng.random() == np.random.default_rng(9).random()  # the stream is where it was
+    out = sensor_crop(rgb, np.random.default_rng(9), AugmentConfig(sensor_probability=1.0))
+    assert out.shape == rgb.shape
+    assert not np.array_equal(out, rgb)
+    with pytest.raises(ValueError, match="sensor_probability"):
+        AugmentConfig(sensor_probability=1.5)
+
+
+def test_sample_batch_with_the_sensor_changes_the_patches_and_records_it() -> None:
+    base = SamplingConfig(batch_size=16, frames_per_batch=2, background_photo_fraction=0.0)
+    with_sensor = SamplingConfig(
+        batch_size=16, frames_per_batch=2, background_photo_fraction=0.0, augment=AugmentConfig(sensor_probability=1.0)
+    )
+    pool = _pool(np.random.default_rng(2))
+    a = sample_batch(pool, [], NET, base, np.random.default_rng(3))
+    again = sample_batch(pool, [], NET, base, np.random.default_rng(3))
+    np.testing.assert_array_equal(a.patches, again.patches)
+    b = sample_batch(pool, [], NET, with_sensor, np.random.default_rng(3))
+    assert b.patches.shape == a.patches.shape
+    assert not np.array_equal(a.patches, b.patches)
+    assert dataclasses.asdict(with_sensor)["augment"]["sensor_probability"] == 1.0  # what a checkpoint records
+    assert dataclasses.asdict(with_sensor)["augment"]["sensor"]["jpeg_quality"] == (60, 95)

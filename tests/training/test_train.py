@@ -11,7 +11,7 @@ from service.model import OnnxModel
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
 from training.export import export
 from training.lineage import INIT_HISTORY_DIR, exported_history
-from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main
+from training.train import TRAIN_LOG, VAL_LOG, TrainConfig, lr_at, main, parse_args, prepare_run
 
 from .fake_bop import OBJ_ID, write_fake_bop
 
@@ -108,3 +108,13 @@ def test_patch_size_is_configuration_from_training_to_the_exported_model(tmp_pat
     # a side the encoder cannot pool down evenly is refused before anything is trained
     with pytest.raises(ValueError, match="not divisible"):
         main([*_args(root, tmp_path / "p20", 2), "--patch-size", "20"])
+
+
+def test_sensor_augmentation_is_off_unless_asked_and_reaches_the_sampling(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=2, n_test=2)
+    default, _ = prepare_run(parse_args(_args(root, tmp_path / "a", 1)))
+    assert default.sampling.augment.sensor_probability == 0.0
+    asked, _ = prepare_run(parse_args([*_args(root, tmp_path / "b", 1), "--sensor-probability", "0.5"]))
+    assert asked.sampling.augment.sensor_probability == 0.5
+    off, _ = prepare_run(parse_args([*_args(root, tmp_path / "c", 1), "--sensor-probability", "0.5", "--no-augment"]))
+    assert off.sampling.augment.sensor_probability == 0.0

@@ -15,6 +15,12 @@ BOP 2019 errors (MSSD, MSPD, VSD) use the symmetries of the dataset's ``models_i
 depth at both poses (headless EGL) and needs the split's depth images (``patchpose synth --depth``): without them
 VSD and AR are null, and ``--no-vsd`` skips it.
 
+``--sensor NAME[,NAME...]|all`` passes every test image through those camera effects of :mod:`training.sensor`
+(white balance, exposure, gamma, vignetting, sensor noise, blur, JPEG) before the estimator sees it, with
+parameters drawn per frame from :class:`training.sensor.SensorConfig` seeded by ``(--sensor-seed, scene_id,
+im_id)`` (:func:`training.eval.run.sensor_image`): the same image gets the same draw whichever frames are
+evaluated. The ground truth and the scoring do not change; ``metrics.json`` records the effects under ``config``.
+
 Unit of evaluation: one ground-truth instance. With detection in the loop the estimator is asked for as
 many poses as the frame has instances of the object (one in LineMOD, LM-O, YCB-V) and the poses are
 matched to instances greedily, best score first, each to the free instance with the smallest AD{D|I}
@@ -55,6 +61,7 @@ from training.eval.run import evaluate_split
 from training.pipeline_args import add_pipeline_arguments, pipeline_from_args
 from training.research.aggregation import AGGREGATIONS
 from training.research.rules import POSE_RULES, ResearchRules
+from training.sensor import EFFECTS, UnknownEffectError, parse_effects
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -99,11 +106,21 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
         help="detect with the object's patch network in DIR: needed by holistic baselines (or --gt-region); "
         "patch networks then share that detection",
     )  # fmt: skip
+    p.add_argument(
+        "--sensor", default="", metavar="NAME[,NAME...]|all",
+        help=f"apply these camera effects (training.sensor: {', '.join(EFFECTS)}) to every test image before "
+        "estimation, parameters drawn per frame from training.sensor.SensorConfig (default: none)",
+    )  # fmt: skip
+    p.add_argument("--sensor-seed", type=int, default=0, help="seed of the sensor effects' draws (default: 0)")
     add_pipeline_arguments(p)
     p.add_argument("--plots", action="store_true", help=f"also write {' and '.join(PLOT_FILES)} (accuracy curves)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(list(argv))
     args.pipeline, args.warp_subpixel = pipeline_from_args(p, args)
+    try:
+        args.sensor = parse_effects(args.sensor) if args.sensor else ()
+    except UnknownEffectError as exc:
+        p.error(str(exc))
     return args
 
 
@@ -127,6 +144,8 @@ def main(argv: list[str]) -> int:
             warp_subpixel=args.warp_subpixel,
         ),
         progress=not args.no_progress,
+        sensor=args.sensor,
+        sensor_seed=args.sensor_seed,
         sampling="uniform" if args.sampling == "guided" else args.sampling,
     )
     try:

@@ -36,6 +36,12 @@ class EvalConfig:
     rules: ResearchRules = field(default_factory=ResearchRules)
     """The research rules run instead of the service's (default: none, the service's own)."""
     progress: bool = True
+    sensor: tuple[str, ...] = ()
+    """Sensor effects (:data:`training.sensor.EFFECTS`) applied to every test image before estimation, with
+    parameters drawn per frame from :class:`training.sensor.SensorConfig`'s ranges
+    (:func:`training.eval.run.sensor_image`); empty: the images as stored."""
+    sensor_seed: int = 0
+    """Seed of the sensor effects' draws; each frame's is seeded from ``(sensor_seed, scene_id, im_id)``."""
     sampling: Literal["uniform", "mask"] = "uniform"
     """``"mask"`` (an oracle ablation, needs ``gt_region`` and :class:`service.pipeline.estimator.PoseEstimator`
     models): patch centres uniform on the lattice points of the instance's ground-truth visible mask inside its

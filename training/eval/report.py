@@ -93,6 +93,8 @@ def assemble_evaluation(
             "max_model_points": config.max_model_points,
             "model_points": "every vertex" if config.max_model_points is None else f"<= {config.max_model_points}",
             "vsd": config.vsd,
+            "sensor": list(config.sensor),
+            "sensor_seed": config.sensor_seed,
             "bop19": {
                 "mssd_thresholds_diameter": bop19.MSSD_THRESHOLDS_DIAMETER.tolist(),
                 "mspd_thresholds_px_at_640": bop19.MSPD_THRESHOLDS_PX.tolist(),

@@ -46,11 +46,22 @@ from training.eval.scoring import (
 )
 from training.eval.vsd import DepthRenderer
 from training.research.sampling import GivenCentres, mask_centres
+from training.sensor import apply_sensor
 
 
 def frame_seed(seed: int, frame: Frame) -> int:
     """A sampling seed for one frame, independent of which other frames are evaluated."""
     return int(np.random.SeedSequence([seed, frame.scene_id, frame.im_id]).generate_state(1)[0])
+
+
+def sensor_image(image_rgb: NDArray[np.uint8], frame: Frame, config: EvalConfig) -> NDArray[np.uint8]:
+    """The frame's image ``(H, W, 3)`` uint8 as ``patchpose eval`` poses it: through ``config.sensor``'s effects
+    (:func:`training.sensor.apply_sensor`) with the frame's own draw, seeded by ``(sensor_seed, scene_id, im_id)``
+    so that it does not depend on which other frames are evaluated; unchanged without effects."""
+    if not config.sensor:
+        return image_rgb
+    rng = np.random.default_rng([config.sensor_seed, frame.scene_id, frame.im_id])
+    return apply_sensor(image_rgb, rng, config.sensor)
 
 
 def gt_region_poses(
@@ -233,7 +244,7 @@ def _frame_loop(
     n_posed = n_px5 = 0
     bar = tqdm(todo, desc=f"eval {config.split}", unit="img", disable=not config.progress)
     for key, frame in bar:
-        image = dataset.rgb(frame)
+        image = sensor_image(dataset.rgb(frame), frame, config)
         image_rows: list[ResultRow] = []
         image_s = 0.0
         for m in models:

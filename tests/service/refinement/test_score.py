@@ -6,7 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.refinement.score import colour_separation, part_interiors, part_separation, signed_distance
+from service.refinement.score import (
+    colour_codes,
+    colour_separation,
+    normalise_colours,
+    part_interiors,
+    part_separation,
+    signed_distance,
+)
 
 
 def test_colour_separation_on_hand_computed_splits() -> None:
@@ -48,3 +55,34 @@ def test_part_separation_splits_the_inside_and_part_interiors_leave_their_bounda
     assert not interior[2, 3]
     assert not interior[2, 4]
     assert not interior[0, 0]
+
+
+def test_normalise_colours_none_is_the_image_itself() -> None:
+    image = np.random.default_rng(0).integers(0, 256, (8, 9, 3), dtype=np.uint8)
+    assert normalise_colours(image, "none") is image
+    with pytest.raises(ValueError, match="unknown colour normalisation"):
+        normalise_colours(image, "sepia")
+
+
+def test_grey_world_cancels_a_per_channel_gain() -> None:
+    """Gains of mean 1: no common factor is left (the grey mean stays where it was)."""
+    image = np.random.default_rng(1).integers(40, 160, (30, 40, 3), dtype=np.uint8)
+    balanced = np.rint(image * np.array([1.3, 1.0, 0.7])).astype(np.uint8)  # no clipping: at most 207
+    a, b = normalise_colours(image, "grey_world"), normalise_colours(balanced, "grey_world")
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
+    means = a.reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(means, means.mean(), atol=0.6)
+
+
+def test_rank_cancels_any_increasing_per_channel_curve() -> None:
+    image = np.random.default_rng(2).integers(0, 128, (30, 40, 3), dtype=np.uint8)
+    curved = image.copy()
+    curved[..., 0] = 2 * image[..., 0] + 1  # each an injective increasing map of the values present
+    curved[..., 1] = np.rint(255 * (image[..., 1] / 127.0) ** 0.6).astype(np.uint8)
+    curved[..., 2] = image[..., 2] + 100
+    np.testing.assert_array_equal(normalise_colours(curved, "rank"), normalise_colours(image, "rank"))
+    assert not np.array_equal(colour_codes(curved, 32, 0.0), colour_codes(image, 32, 0.0))
+    np.testing.assert_array_equal(
+        colour_codes(normalise_colours(curved, "rank"), 32, 0.0),
+        colour_codes(normalise_colours(image, "rank"), 32, 0.0),
+    )

@@ -189,3 +189,17 @@ def test_patchpose_eval_refuses_a_calibration_measured_with_another_aggregation_
     assert "patchpose calibrate --aggregation mean); or evaluate with --no-rescale --no-weighted-pnp" in err
     assert main([*argv, "--out", str(tmp_path / "b"), "--aggregation", "median"]) == 0
     assert main([*argv, "--out", str(tmp_path / "c"), "--aggregation", "mean", "--no-weighted-pnp"]) == 0
+
+
+def test_patchpose_eval_applies_and_records_the_sensor_effects(tmp_path: Path) -> None:
+    root = write_tiny_bop(tmp_path / "bop").root
+    build_fixture_model(tmp_path / "models")
+    argv = ["--dataset", str(root), "--models", str(tmp_path / "models"), "--num-patches", "16", "--no-progress",
+            "--no-vsd", "--limit", "2"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "a"), "--sensor", "jpeg,gamma", "--sensor-seed", "7"]) == 0
+    config = json.loads((tmp_path / "a" / METRICS_FILE).read_text())["config"]
+    assert (config["sensor"], config["sensor_seed"]) == (["gamma", "jpeg"], 7)
+    assert main([*argv, "--out", str(tmp_path / "b"), "--sensor", "all"]) == 0
+    assert len(json.loads((tmp_path / "b" / METRICS_FILE).read_text())["config"]["sensor"]) == 7
+    with pytest.raises(SystemExit):
+        main([*argv, "--out", str(tmp_path / "c"), "--sensor", "sepia"])

@@ -12,6 +12,7 @@ import pytest
 from service.model import OnnxModel
 from service.pipeline.config import PipelineConfig
 from service.pipeline.estimator import PoseEstimator
+from service.pipeline.timing import Timings
 from service.pipeline.types import Region
 from tests.onnx_fixture import build_fixture_model, fixture_metadata
 from tests.training.eval.tiny_bop import (
@@ -29,7 +30,14 @@ from training.bop import EMPTY_BBOX, BopDataset
 from training.eval.config import EvalConfig
 from training.eval.errors import EvaluationError
 from training.eval.estimators import EvalModel
-from training.eval.run import evaluate_frame, evaluate_models, frame_seed, gt_region_poses, oracle_centres
+from training.eval.run import (
+    evaluate_frame,
+    evaluate_models,
+    frame_seed,
+    gt_region_poses,
+    oracle_centres,
+    sensor_image,
+)
 from training.eval.scoring import gt_region, model_points
 from training.eval.stats import RATE_KEYS
 
@@ -166,3 +174,33 @@ def test_oracle_centres_stay_on_the_mask_inside_the_region(tmp_path: Path) -> No
     assert (c[:, 0] < 160).all()
     assert (c[:, 1] < 80).all()
     assert oracle_centres(model, mask, Region(x=240, y=0, w=60, h=60), 8, [0, 1]) is None
+
+
+class ImageRecorder:
+    """An estimator that finds nothing and keeps every image it is given."""
+
+    def __init__(self) -> None:
+        self.images: list[np.ndarray] = []
+
+    def estimate(self, image_rgb: np.ndarray, **_: object) -> tuple[list[object], Timings]:
+        self.images.append(image_rgb.copy())
+        return [], Timings()
+
+
+def test_sensor_effects_reach_the_estimator_with_each_frames_own_draw(dataset: BopDataset) -> None:
+    clean = ImageRecorder()
+    evaluate_models(dataset, [EvalModel(fixture_metadata(), clean)], quiet())  # type: ignore[arg-type]
+    frames = dataset.frames()
+    for image, frame in zip(clean.images, frames, strict=True):
+        np.testing.assert_array_equal(image, dataset.rgb(frame))
+    cfg = quiet(sensor=("white_balance", "noise"), sensor_seed=3)
+    seen = ImageRecorder()
+    evaluate_models(dataset, [EvalModel(fixture_metadata(), seen)], cfg)  # type: ignore[arg-type]
+    for image, frame in zip(seen.images, frames, strict=True):
+        np.testing.assert_array_equal(image, sensor_image(dataset.rgb(frame), frame, cfg))
+        assert not np.array_equal(image, dataset.rgb(frame))
+    later = ImageRecorder()
+    evaluate_models(dataset, [EvalModel(fixture_metadata(), later)], replace(cfg, limit=2))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(later.images[1], seen.images[1])  # independent of the other frames
+    other = sensor_image(dataset.rgb(frames[1]), frames[1], replace(cfg, sensor_seed=4))
+    assert not np.array_equal(other, seen.images[1])
