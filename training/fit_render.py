@@ -26,7 +26,7 @@ class Machine:
 
     render_workers: int = os.cpu_count() or 1
     workers: int = 1
-    threads: int = 2
+    threads: int = 1  # training.loop.TrainConfig.threads
 
 
 def _render_here(argv: list[str], num_images: int, workers: int) -> float:

@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader, IterableDataset
 from tqdm import tqdm
 
 from training.checkpoint import CheckpointFields
+from training.step import PRECISIONS, StepOptions
 
 TRAIN_LOG = "train_log.csv"
 VAL_LOG = "val_log.jsonl"
@@ -45,7 +46,13 @@ class TrainingError(RuntimeError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation, logging and validation settings of one run (saved in the checkpoint)."""
+    """Optimisation, logging and validation settings of one run (saved in the checkpoint).
+
+    ``threads``: torch threads of the training process; one by default, as the DataLoader workers and any
+    other job share the cores and OpenMP threads that wait for each other on a shared core lose more than
+    the second thread gains (``docs/fit.md``, "Training speed").
+    ``precision``, ``channels_last`` and ``fused_adam``: how a step runs (:class:`training.step.StepOptions`).
+    """
 
     iterations: int = 6000
     batch_size: int = 64
@@ -54,13 +61,42 @@ class TrainConfig:
     warmup_iterations: int = 200
     seed: int = 0
     workers: int = 1
-    threads: int = 2
+    threads: int = 1
     log_every: int = 25
     ckpt_every_s: float = 180.0
     val_every: int = 1000
     val_images: int = 40
     val_detect: bool = False
     val_num_patches: int = 64
+    precision: str = "fp32"
+    channels_last: bool = False
+    fused_adam: bool = False
+
+    def __post_init__(self) -> None:
+        """An unknown ``precision`` is a :class:`training.step.StepOptionError`."""
+        _ = self.step_options
+
+    @property
+    def step_options(self) -> StepOptions:
+        return StepOptions(precision=self.precision, channels_last=self.channels_last, fused_adam=self.fused_adam)
+
+
+def add_step_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of how a step runs (:mod:`training.step`): ``--precision``, ``--[no-]channels-last``,
+    ``--[no-]fused-adam``."""
+    p.add_argument(
+        "--precision", choices=PRECISIONS, default=TrainConfig.precision,
+        help="fp32, or bf16: the forward pass under bfloat16 autocast on the CPU or the CUDA device "
+        "(loss, gradients and optimiser in fp32)",
+    )  # fmt: skip
+    p.add_argument(
+        "--channels-last", action=argparse.BooleanOptionalAction, default=TrainConfig.channels_last,
+        help="hand the patches to the network in channels-last memory order",
+    )  # fmt: skip
+    p.add_argument(
+        "--fused-adam", action=argparse.BooleanOptionalAction, default=TrainConfig.fused_adam,
+        help="Adam's update as one fused kernel (the same update up to rounding)",
+    )  # fmt: skip
 
 
 def add_run_arguments(p: argparse.ArgumentParser, val_split_default: str) -> None:
@@ -256,7 +292,7 @@ def run_loop(
     run_dir = Path(run_dir)
 
     def snapshot(iteration: int) -> C:
-        model = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+        model = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
         return checkpoint(model=model, optimizer=opt.state_dict(), iteration=iteration)
 
     if is_main:

@@ -15,6 +15,9 @@
 * Outputs in ``RUN_DIR``: ``ckpt.pt`` (:mod:`training.checkpoint`, written every ``--ckpt-every-s``
   seconds, at each validation and at the end; ``--resume`` continues from it), ``train_log.csv``
   (iteration, loss, lr, patches/s, elapsed), ``val_log.jsonl`` (one JSON line per validation).
+* Step: ``--precision bf16`` runs the forward pass under bfloat16 autocast (CPU or CUDA),
+  ``--channels-last`` hands the patches over in channels-last order, ``--fused-adam`` fuses Adam's
+  update (:mod:`training.step`); all three are recorded in the checkpoint's train config.
 * Distributed: under ``torchrun`` each rank draws its own batches (seeded by rank), DDP averages the
   gradients (gloo on the CPU, NCCL on GPUs); rank 0 logs, validates and checkpoints.
 """
@@ -52,6 +55,7 @@ from training.loop import (
     TrainConfig,
     TrainingError,
     add_run_arguments,
+    add_step_arguments,
     batch_loader,
     interrupt_on_sigterm,
     log_validation,
@@ -79,6 +83,7 @@ from training.patches import (
     SamplingConfig,
     load_background_photos,
 )
+from training.step import StepOptionError, StepOptions, adam, autocast, check_device, network_input
 from training.symmetry import ObjectSymmetry, object_symmetry
 from training.validation import ValFrame, load_val_frames, torch_predict, validate
 
@@ -210,6 +215,22 @@ class ScaledHeatmaps(torch.nn.Module):
         return self.net.forward_raw(patches)
 
 
+def step_loss(
+    model: Callable[[torch.Tensor], torch.Tensor],
+    config: NetworkConfig,
+    batch: Batch,
+    step: StepOptions,
+    device: torch.device,
+) -> torch.Tensor:
+    """The loss of one batch (:func:`training.network.heatmap_loss`, fp32) with ``model`` (patches -> raw output)
+    run as ``step`` says: the patches in its memory order, the forward pass under its autocast."""
+    x = network_input(batch["patches"], step, device)
+    y = batch["targets_scaled"].to(device, non_blocking=True)
+    with autocast(step, device):
+        raw = model(x)
+    return heatmap_loss(config, raw.float(), y)
+
+
 def run_training(
     inputs: RunInputs,
     cfg: TrainConfig,
@@ -234,8 +255,13 @@ def run_training(
     torch.manual_seed(cfg.seed)
     run_dir = Path(run_dir)
     ckpt_path = run_dir / CHECKPOINT_FILE
+    step = cfg.step_options
+    try:
+        check_device(step, ctx.device)
+    except StepOptionError as exc:
+        raise TrainingError(str(exc)) from exc
     net = PatchHeatmapNet(inputs.net_config).to(ctx.device)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    opt = adam(net.parameters(), cfg.lr, step)
     resumed = resume_checkpoint(ckpt_path, resume, load_checkpoint, inputs.net_config, net, opt, ctx.is_main)
     start = 0 if resumed is None else resumed
     if resumed is None and init is not None:
@@ -266,9 +292,7 @@ def run_training(
     }
 
     def loss_of(batch: Batch) -> tuple[torch.Tensor, int]:
-        x = batch["patches"].to(ctx.device, non_blocking=True)
-        y = batch["targets_scaled"].to(ctx.device, non_blocking=True)
-        return heatmap_loss(inputs.net_config, model(x), y), len(x)
+        return step_loss(model, inputs.net_config, batch, step, ctx.device), len(batch["patches"])
 
     def run_validation(iteration: int) -> None:
         pts = inputs.val_points
@@ -334,7 +358,10 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
     region = region_size_from_frames(dataset, args.object, net_cfg.heatmap_scale_px)
     name = args.name or f"obj_{args.object:06d}"
     meta = model_metadata(name, info, net_cfg, camera_of(dataset), region, mesh_path.name)
-    cfg = train_config_from_args(args, val_detect=args.val_detect)
+    cfg = train_config_from_args(
+        args, val_detect=args.val_detect, precision=args.precision, channels_last=args.channels_last,
+        fused_adam=args.fused_adam,
+    )  # fmt: skip
     val_frames: list[ValFrame] = []
     val_points = None
     if args.val_images > 0:
@@ -373,6 +400,7 @@ def prepare_run(args: argparse.Namespace) -> tuple[RunInputs, TrainConfig]:
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="patchpose train", description=__doc__.splitlines()[0])
     add_run_arguments(p, val_split_default="test")
+    add_step_arguments(p)
     p.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET, help="network preset")
     p.add_argument("--name", default=None, help="model name (default obj_XXXXXX)")
     p.add_argument("--sigma-px", type=float, default=None, help="override the preset's target sigma (px)")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from service.model import OnnxModel
 from training.checkpoint import CHECKPOINT_FILE, load_checkpoint
@@ -118,3 +119,22 @@ def test_sensor_augmentation_is_off_unless_asked_and_reaches_the_sampling(tmp_pa
     assert asked.sampling.augment.sensor_probability == 0.5
     off, _ = prepare_run(parse_args([*_args(root, tmp_path / "c", 1), "--sensor-probability", "0.5", "--no-augment"]))
     assert off.sampling.augment.sensor_probability == 0.0
+
+
+def test_step_options_reach_the_run_and_its_checkpoint_and_resume_from_a_plain_run(tmp_path: Path) -> None:
+    root = write_fake_bop(tmp_path / "bop", n_train=2, n_test=2)
+    _, plain_cfg = prepare_run(parse_args(_args(root, tmp_path / "a", 1)))
+    assert (plain_cfg.precision, plain_cfg.channels_last, plain_cfg.fused_adam) == ("fp32", False, False)
+    out = tmp_path / "run"
+    no_val = ["--val-images", "0"]
+    assert main([*_args(root, out, 1), *no_val]) == 0
+    fast = ["--precision", "bf16", "--channels-last", "--fused-adam"]
+    assert main([*_args(root, out, 2), *no_val, *fast, "--resume"]) == 0  # a plain run's optimiser state, fused
+    ckpt = load_checkpoint(out / CHECKPOINT_FILE)
+    assert ckpt.iteration == 2
+    assert {k: ckpt.train[k] for k in ("precision", "channels_last", "fused_adam")} == {
+        "precision": "bf16", "channels_last": True, "fused_adam": True,
+    }  # fmt: skip
+    assert all(v.is_contiguous() and v.dtype == torch.float32 for v in ckpt.model.values())
+    with pytest.raises(SystemExit):
+        parse_args([*_args(root, out, 1), "--precision", "fp16"])
