@@ -25,7 +25,16 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from service.schemas import Camera, DetectResponse, ModelInfo, ModelsResponse, PoseResponse, Region
+from service.schemas import (
+    Camera,
+    DetectResponse,
+    ModelInfo,
+    ModelsResponse,
+    PoseOptions,
+    PoseResponse,
+    Quality,
+    Region,
+)
 
 ImageInput = str | os.PathLike[str] | bytes | NDArray[np.uint8]
 CameraInput = Camera | Mapping[str, float] | NDArray[np.floating] | Sequence[Sequence[float]] | tuple[Any, Any]
@@ -172,6 +181,7 @@ def pose_form(
     num_patches: int | None = None,
     seed: int | None = None,
     max_instances: int | None = None,
+    quality: Quality | None = None,
 ) -> dict[str, str]:
     """The multipart text fields of a request (validated here with the server's schemas)."""
     fields: dict[str, str] = {}
@@ -188,6 +198,8 @@ def pose_form(
     for key, value in (("num_patches", num_patches), ("seed", seed), ("max_instances", max_instances)):
         if value is not None:
             fields[key] = str(int(value))
+    if quality is not None:
+        fields["quality"] = PoseOptions(quality=quality).quality or ""
     return fields
 
 
@@ -289,11 +301,12 @@ def pose_call(
     num_patches: int | None = None,
     seed: int | None = None,
     max_instances: int | None = None,
+    quality: Quality | None = None,
 ) -> Call[PoseResponse]:
     """Poses of the objects in ``image`` (``objects``: default all the server has) taken by ``camera`` (any
     :data:`CameraInput`; default: each model's training camera, which the server applies only to an image of its
-    size)."""
-    fields = pose_form(objects, camera, region, num_patches, seed, max_instances)
+    size); ``quality="fast"`` asks for the paper's single pass."""
+    fields = pose_form(objects, camera, region, num_patches, seed, max_instances, quality)
     read = functools.partial(parse, model=PoseResponse)
     return Call("POST", "/pose", read, data=fields, files={"image": encode_image(image)})
 

@@ -42,6 +42,7 @@ from service.overlay import BoxDrawing, draw_boxes, encode_png, palette_colour
 from service.pipeline.timing import Timings, recording
 from service.pipeline.types import Detection, PoseResult, Region
 from service.registry import ModelRegistry, ServedModel
+from service.schemas import Quality
 from service.telemetry import Metrics
 from service.undistort import distort_points
 from service.virtual_camera import focal_scale
@@ -57,7 +58,9 @@ class PoseQuery:
 
     ``objects`` model names (all when ``None``); ``K`` (3, 3) the camera's intrinsics, px, and ``distortion``
     (5,) its OpenCV coefficients ``k1, k2, p1, p2, k3`` (``None``: none; only with ``K``); ``region`` skips
-    detection; ``num_patches`` per region; ``seed`` of the patch sampling and RANSAC; ``max_instances`` per object.
+    detection; ``num_patches`` per region; ``seed`` of the patch sampling and RANSAC; ``max_instances`` per object;
+    ``quality`` which pipeline runs (``"fast"``: the paper's single pass; ``None`` or ``"default"``: the configured
+    one).
     """
 
     objects: list[str] | None = None
@@ -67,6 +70,7 @@ class PoseQuery:
     num_patches: int | None = None
     seed: int | None = None
     max_instances: int | None = None
+    quality: Quality | None = None
 
 
 @dataclass(frozen=True)
@@ -147,7 +151,8 @@ class Engine:
         check_camera(query.K, header.width, header.height, metas, self.limits.max_pixels)
         focal = None if query.K is None else (float(query.K[0, 0]), float(query.K[1, 1]))
         q = CostQuery(query.region is None, query.num_patches, query.max_instances, focal)
-        cost = request_cost([(m.estimator.config, m.model.meta) for m in selected], header.width, header.height, q)
+        configs = [(m.estimator_for(query.quality).config, m.model.meta) for m in selected]
+        cost = request_cost(configs, header.width, header.height, q)
         self._check_cost(cost)
         async with self.admission.admitted(cost, deadline, arrival):
             queue_ms = (time.perf_counter() - t0) * 1e3
@@ -163,7 +168,7 @@ class Engine:
             def run(served: ServedModel) -> tuple[list[PoseResult], Timings]:
                 with self._guarded(deadline):
                     qr = query
-                    return served.estimator.estimate(
+                    return served.estimator_for(qr.quality).estimate(
                         image,
                         qr.K,
                         qr.region,

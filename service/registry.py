@@ -25,6 +25,7 @@ from service.deadline import cancellable
 from service.errors import ModelUnavailableError, NotReadyError, UnknownObjectError
 from service.model import ModelLoadError, OnnxModel, find_model_files
 from service.pipeline.estimator import PoseEstimator
+from service.schemas import Quality
 from service.settings import Settings
 from service.telemetry import Metrics
 
@@ -45,11 +46,17 @@ def public_reason(message: str, models_dir: Path) -> str:
 
 @dataclass
 class ServedModel:
-    """One model being served: the network, its batcher, the estimator running on that batcher."""
+    """One model being served: the network, its batcher, the estimator running on that batcher with the
+    configured pipeline, and ``fast``, the paper's single pass on the same batcher (``quality=fast``)."""
 
     model: OnnxModel
     batcher: DynamicBatcher
     estimator: PoseEstimator
+    fast: PoseEstimator
+
+    def estimator_for(self, quality: Quality | None) -> PoseEstimator:
+        """The estimator a request of ``quality`` runs (``None``: the configured pipeline)."""
+        return self.fast if quality == "fast" else self.estimator
 
     @property
     def name(self) -> str:
@@ -127,6 +134,7 @@ class ModelRegistry:
         try:
             mesh = model.load_mesh() if config.refine else None
             estimator = PoseEstimator(model.meta, cancellable(batcher), config, mesh)
+            fast = PoseEstimator(model.meta, cancellable(batcher), s.fast_pipeline_config().for_model(model.meta))
         except ValueError as exc:  # a configuration the model cannot run (CalibrationMismatchError among them)
             batcher.close()
             raise ModelLoadError(f"{path}: {exc}") from exc
@@ -143,7 +151,7 @@ class ModelRegistry:
             "on" if config.weighted_pnp else "off",
             "on" if config.refine else "off",
         )
-        return ServedModel(model, batcher, estimator)
+        return ServedModel(model, batcher, estimator, fast)
 
     def _not_ready(self, message: str) -> NotReadyError:
         return NotReadyError(

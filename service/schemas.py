@@ -24,6 +24,8 @@ Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Matrix3 = Annotated[list[Vec3], Field(min_length=3, max_length=3)]
 Corners2D = Annotated[list[Vec2], Field(min_length=8, max_length=8)]
 ObjectName = Annotated[str, Field(min_length=1, max_length=64)]
+Quality = Literal["fast", "default"]
+"""A request's pipeline: ``fast``, the paper's single pass; ``default``, the service's configured pipeline."""
 
 MAX_FOCAL_PX = 1e6
 MAX_COORD_PX = 1 << 20
@@ -84,6 +86,11 @@ class PoseOptions(BaseModel):
     num_patches: int | None = Field(default=None, ge=1, lt=2**31, description="patches sampled per region")
     seed: int | None = Field(default=None, ge=0, lt=2**63, description="seed of the patch sampling")
     max_instances: int | None = Field(default=None, ge=1, lt=2**31, description="instances per object at most")
+    quality: Quality | None = Field(
+        default=None,
+        description="fast: the paper's single pass (no rescaled pass, no corner weights, no refinement); "
+        "default: the pipeline the service is configured with",
+    )
 
 
 class PoseJSONRequest(PoseOptions):

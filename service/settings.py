@@ -149,6 +149,13 @@ class Settings(BaseSettings):
             refine_parts=self.refine_parts,
         ).apply(preset(self.pipeline))
 
+    def fast_pipeline_config(self) -> PipelineConfig:
+        """What a request with ``quality=fast`` runs: the paper's single pass with this service's patch and
+        instance counts (no rescaled pass, corner weights or refinement, whatever else is set here)."""
+        return Overrides(num_patches=self.default_num_patches, max_instances=self.default_max_instances).apply(
+            preset("paper")
+        )
+
     def batching(self) -> BatchingConfig:
         return BatchingConfig(
             max_batch_size=self.max_batch_size,

@@ -1,7 +1,8 @@
 """Reading ``/pose`` and ``/detect`` inputs: a multipart upload or a JSON body with a base64 image.
 
 Multipart: the file field ``image`` plus text fields ``objects`` (comma-separated names), ``camera``
-and ``region`` (JSON objects), ``num_patches``, ``seed``, ``max_instances``. JSON: a
+and ``region`` (JSON objects), ``num_patches``, ``seed``, ``max_instances``, ``quality`` (``fast`` or
+``default``). JSON: a
 :class:`service.schemas.PoseJSONRequest`. Both end as the encoded image bytes and one validated
 :class:`service.schemas.PoseOptions`. The body is read asynchronously as it streams (a slow client holds no
 thread), within the limits of :mod:`service.routes.body` and by the request's deadline (408 after it).
@@ -41,7 +42,7 @@ JSON = "application/json"
 FORM_OVERHEAD_BYTES = 64 * 1024
 JSON_FIELDS = ("camera", "region")
 INT_FIELDS = ("num_patches", "seed", "max_instances")
-TEXT_FIELDS = ("objects", "camera", "region", "num_patches", "seed", "max_instances")
+TEXT_FIELDS = ("objects", "camera", "region", "num_patches", "seed", "max_instances", "quality")
 MAX_JSON_DEPTH = 4
 INTEGER = re.compile(r"[+-]?[0-9]{1,19}")
 TIMEOUT_HEADER = "X-Request-Timeout"
@@ -202,11 +203,12 @@ def pose_query(options: PoseOptions, settings: Settings) -> PoseQuery:
         num_patches=options.num_patches,
         seed=options.seed,
         max_instances=options.max_instances,
+        quality=options.quality,
     )
 
 
 def reject_pose_only(options: PoseOptions) -> None:
     """422 when ``/detect`` gets an option that only ``/pose`` uses."""
-    given = [k for k in ("camera", "region", "num_patches", "seed") if getattr(options, k) is not None]
+    given = [k for k in ("camera", "region", "num_patches", "seed", "quality") if getattr(options, k) is not None]
     if given:
         raise InvalidFieldError(f"/detect does not take {', '.join(given)} (only objects and max_instances)")

@@ -355,3 +355,45 @@ def test_a_model_whose_mesh_cannot_be_read_does_not_load_when_refining(tmp_path:
         r = c.get("/health/ready")
         assert r.status_code == 503
         assert "cannot read its mesh" in r.text
+
+
+def test_quality_fast_runs_the_papers_single_pass_on_a_model_served_with_every_pass(
+    tmp_path: Path, image_png: bytes
+) -> None:
+    """``quality=fast``: no rescaled pass, no corner weights, no refinement, the same answer as a service that runs
+    the paper's pipeline; without it (or ``default``) the configured passes run."""
+    build_fixture_model(tmp_path, name="full", rescale=RESCALE, corner_noise=NOISE, camera=SMALL_CAMERA)
+    form = {"objects": "full", "seed": "0", "region": '{"x": 100, "y": 60, "w": 120, "h": 120}'}
+    answers: dict[str, PoseResponse] = {}
+    for label, pipeline, quality in (
+        ("default", "default", None),
+        ("paper", "paper", None),
+        ("fast", "default", "fast"),
+    ):
+        app = create_app(make_settings(tmp_path, pipeline=pipeline))
+        with TestClient(app) as c:
+            assert registry(app).wait_loaded(LOAD_TIMEOUT_S)
+            served = registry(app).require_ready()["full"]
+            assert (served.fast.config.rescale, served.fast.config.weighted_pnp, served.fast.config.refine) == (
+                False, False, False,
+            )  # fmt: skip
+            data = form if quality is None else {**form, "quality": quality}
+            r = c.post("/pose", files={"image": ("a.png", image_png)}, data=data)
+            assert r.status_code == 200, r.text
+            answers[label] = PoseResponse.model_validate(r.json())
+            if label == "default":
+                again = c.post("/pose", files={"image": ("a.png", image_png)}, data={**form, "quality": "default"})
+                assert PoseResponse.model_validate(again.json()).instances == answers[label].instances
+    (default,), (paper,), (fast,) = (answers[k].instances for k in ("default", "paper", "fast"))
+    assert default.rescaled
+    assert not fast.rescaled
+    assert (fast.R, fast.t_mm, fast.corners_2d) == (paper.R, paper.t_mm, paper.corners_2d)
+    assert fast.t_mm != default.t_mm
+
+
+def test_an_unknown_quality_is_a_422_naming_it_and_detect_refuses_it(client: TestClient, image_png: bytes) -> None:
+    r = client.post("/pose", files={"image": ("a.png", image_png)}, data={"quality": "best"})
+    assert r.status_code == 422, r.text
+    assert "quality" in [p["field"] for p in r.json().get("problems", [])] + [r.json().get("field")]
+    r = client.post("/detect", files={"image": ("a.png", image_png)}, data={"quality": "fast"})
+    assert r.status_code == 422, r.text

@@ -13,6 +13,7 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from service.client import (
     AsyncPoseClient,
@@ -347,7 +348,7 @@ def test_public_methods_keep_their_signatures_and_docs() -> None:
     transport = httpx.MockTransport(served)
     client = PoseClient("http://x", transport=transport)
     aclient = AsyncPoseClient("http://x", transport=transport)
-    params = ["image", "objects", "camera", "region", "num_patches", "seed", "max_instances"]
+    params = ["image", "objects", "camera", "region", "num_patches", "seed", "max_instances", "quality"]
     for name, expected in [("pose", params), ("overlay", params), ("detect", ["image", "objects", "max_instances"])]:
         for method in (getattr(client, name), getattr(aclient, name)):
             assert list(inspect.signature(method).parameters) == expected
@@ -379,3 +380,10 @@ def test_async_client_retries_and_parses() -> None:
 
     asyncio.run(run())
     assert len(calls) == 3
+
+
+def test_quality_is_sent_as_a_form_field_and_checked_before_sending() -> None:
+    assert pose_form(quality="fast") == {"quality": "fast"}
+    assert "quality" not in pose_form()
+    with pytest.raises(ValidationError):
+        pose_form(quality="best")  # type: ignore[arg-type]

@@ -69,9 +69,10 @@ def served(
 ) -> Any:
     """A stand-in for ServedModel: what the engine reads of it."""
     estimator = FakeEstimator(list(poses), list(detections), timings or Timings())
-    return SimpleNamespace(
-        name=name, model=SimpleNamespace(meta=fixture_metadata(name, camera=SMALL_CAMERA)), estimator=estimator
-    )
+    served = SimpleNamespace(name=name, model=SimpleNamespace(meta=fixture_metadata(name, camera=SMALL_CAMERA)))
+    served.estimator = estimator
+    served.estimator_for = lambda quality: served.estimator  # a test may swap the estimator
+    return served
 
 
 class FakeRegistry:
