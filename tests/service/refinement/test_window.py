@@ -61,7 +61,8 @@ def test_the_window_warps_the_distance_field_it_is_given() -> None:
     assert seen == []  # found when first warped
     assert win.f == 1.0
     cover, _ = win.draw(mesh, K, R_TRUE, T_TRUE, RefineConfig().supersample)  # the pose's own silhouette
-    np.testing.assert_array_equal(win.search.sd, signed_distance(cover))
+    # OpenCV's parallel distance transform may round the last bit differently from call to call
+    np.testing.assert_allclose(win.search.sd, signed_distance(cover), rtol=0, atol=1e-4)
     assert seen == [win.reduced.shape]
     win.search.sd  # noqa: B018 - once per window
     assert len(seen) == 1

@@ -70,7 +70,7 @@ def test_the_distance_field_of_a_factor_is_the_subpixel_distance_and_needs_a_fac
     cover = disc_cover((19.3, 20.6), 11.0)
     # OpenCV's parallel kernels may round the last bit differently from call to call
     np.testing.assert_allclose(subpixel_distance_field(3)(cover), subpixel_signed_distance(cover, 3), atol=1e-5)
-    np.testing.assert_array_equal(subpixel_distance_field(1)(cover), signed_distance(cover))
+    np.testing.assert_allclose(subpixel_distance_field(1)(cover), signed_distance(cover), rtol=0, atol=1e-5)
     for bad in (0, -2):
         with pytest.raises(ValueError, match="at least 1"):
             subpixel_distance_field(bad)
