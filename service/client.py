@@ -24,26 +24,21 @@ from service.client_core import (
     DEFAULT_URL,
     BadRequestError,
     Call,
-    CameraInput,
     ClientCore,
     Exchange,
-    ImageInput,
     M,
     NotFoundError,
     P,
     PayloadTooLargeError,
     PoseServiceError,
-    RegionInput,
     RetryPolicy,
     ServiceUnavailableError,
     Sleep,
     T,
-    camera_of,
-    encode_image,
     error_for,
     parse,
-    pose_form,
 )
+from service.client_forms import CameraInput, ImageInput, RegionInput, camera_of, encode_image, pose_form
 
 __all__ = [
     "DEFAULT_URL",

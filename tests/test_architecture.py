@@ -46,6 +46,7 @@ SERVING = (
     "service.telemetry",
     "service.client",
     "service.client_core",
+    "service.client_forms",
 )
 
 
@@ -75,9 +76,9 @@ RULES = (
     Rule("the pipeline knows no HTTP and no engine", ("service.pipeline",), (*HTTP, "onnxruntime", *SERVING)),
     Rule(
         "the client imports only the schemas of the service",
-        ("service.client", "service.client_core"),
+        ("service.client", "service.client_core", "service.client_forms"),
         ("service",),
-        ("service.schemas", "service.client_core"),
+        ("service.schemas", "service.client_core", "service.client_forms"),
     ),
 )
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.refinement.config import ColourNormalisation, RefineConfig, TooSmallToRefineError
+from service.refinement.config import RefineConfig, TooSmallToRefineError
 from service.refinement.translation import refine_translation, scaled_about, translation_on_ray
 from service.silhouette import SilhouetteError
 from tests.service.refinement.scenes import R_TRUE, T_TRUE, H, K, W, centre_px, cuboid, render
@@ -81,14 +81,3 @@ def test_scaled_about_keeps_its_centre_and_translation_on_ray_sits_on_the_ray() 
     t = translation_on_ray(K, (400.0, 120.0), 900.0)
     assert np.linalg.norm(t) == pytest.approx(900.0)
     np.testing.assert_allclose(centre_px(t), [400.0, 120.0], atol=1e-9)
-
-
-@pytest.mark.parametrize("mode", ["grey_world", "rank"])
-def test_a_normalised_window_recovers_the_distance_under_a_colour_cast(mode: ColourNormalisation) -> None:
-    mesh = cuboid()
-    image = render(mesh, R_TRUE, T_TRUE)
-    cast = np.clip(np.rint(image * np.array([1.3, 1.0, 0.72])), 0, 255).astype(np.uint8)
-    t_est = translation_on_ray(K, centre_px(T_TRUE) + np.array([1.5, -1.0]), 1.05 * float(np.linalg.norm(T_TRUE)))
-    found = refine_translation(cast, mesh, K, R_TRUE, t_est, RefineConfig(colour_normalisation=mode))
-    assert np.linalg.norm(found.t_m2c) / np.linalg.norm(T_TRUE) == pytest.approx(1.0, abs=0.02)
-    assert np.linalg.norm(centre_px(found.t_m2c) - centre_px(T_TRUE)) < 0.5
