@@ -20,7 +20,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
-from training.duration import format_duration
+from training.duration import format_duration, parse_duration
 from training.recipe import HeldOut, Phase, Recipe, RenderSet, TestSet, scaled
 
 VALIDATE_S_PER_IMAGE = 0.15
@@ -175,6 +175,18 @@ def plan_budget(recipe: Recipe, tp: Throughput, budget_s: float | None) -> Plan:
     return Plan(chosen, lo, estimate(chosen, tp), full, budget_s)
 
 
+def reference_applies(budget: str, plan: Plan) -> bool:
+    """Whether a ``[[reference]]`` measured at ``budget`` (``"full"`` or a duration) describes ``plan``.
+
+    ``"full"`` applies to the recipe run as written; a duration to a plan asked for with the same budget (its scale
+    is this machine's, so the reference says what that budget reached on the machine that measured it).
+    """
+    if budget == "full":
+        return plan.scale == 1.0
+    asked = parse_duration(budget)
+    return plan.scale < 1.0 and asked is not None and plan.budget_s is not None and math.isclose(asked, plan.budget_s)
+
+
 def describe_plan(plan: Plan, tp: Throughput, object_name: str) -> list[str]:
     """What a budget means, in lines to print before the run starts."""
     r, e = plan.recipe, plan.estimate
@@ -199,12 +211,12 @@ def describe_plan(plan: Plan, tp: Throughput, object_name: str) -> list[str]:
         f"~{format_duration(e.calibrate_s)}, test sets ({tests}) ~{format_duration(e.eval_s)}; "
         f"total about {format_duration(e.total_s)}"
     )
-    budget = "full" if plan.scale == 1.0 else None
-    known = [ref for ref in r.reference if ref.budget == budget] if budget else []
+    known = [ref for ref in r.reference if reference_applies(ref.budget, plan)]
     if known:
         lines += [
-            f"  measured with this recipe as written on {ref.object} ({ref.set}): 2D-5px {ref.proj_2d_5px:.3f}, "
-            f"AD{{D|I}}-10% {ref.add_adi_10pct:.3f} ({ref.source})"
+            f"  measured with this recipe {'as written' if ref.budget == 'full' else 'at a budget of ' + ref.budget} "
+            f"on {ref.object} ({ref.set}): 2D-5px {ref.proj_2d_5px:.3f}, AD{{D|I}}-10% {ref.add_adi_10pct:.3f} "
+            f"({ref.source})"
             for ref in known
         ]
     else:

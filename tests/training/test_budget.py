@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from training.budget import BudgetError, Throughput, describe_plan, estimate, plan_budget, scale_recipe
 from training.duration import DurationError, format_duration, parse_duration
-from training.recipe import load_recipe
+from training.recipe import Reference, load_recipe
 
 TP = Throughput(render_s_per_image=0.25, train_s_per_iteration={"256x256": 0.08, "1024x1024": 0.12})
 
@@ -59,3 +61,13 @@ def test_scaling_keeps_the_minimums_and_the_recipe_valid() -> None:
     assert scale_recipe(load_recipe("default"), 0.25).render("clean2").num_images == 1000  # renders by sqrt(s)
     with pytest.raises(BudgetError):
         scale_recipe(smallest, 1.5)
+
+
+def test_a_reference_measured_at_the_same_budget_is_printed_and_another_budget_is_not() -> None:
+    ref = Reference(budget="30m", object="mug", set="unoccluded", proj_2d_5px=0.81, add_adi_10pct=0.42, source="card")
+    recipe = replace(load_recipe("default"), reference=(ref,))
+    asked = "\n".join(describe_plan(plan_budget(recipe, TP, 1800.0), TP, "mine"))
+    assert "at a budget of 30m on mug (unoccluded): 2D-5px 0.810, AD{D|I}-10% 0.420 (card)" in asked
+    other = "\n".join(describe_plan(plan_budget(recipe, TP, 3600.0), TP, "mine"))
+    assert "mug" not in other
+    assert "no accuracy measured" in other

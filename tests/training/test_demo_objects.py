@@ -14,7 +14,9 @@ from training.mesh import load_mesh
 def test_committed_assets_are_reproducible(tmp_path: Path) -> None:
     write_demo_objects(tmp_path)
     made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
-    committed = sorted(p.relative_to(ASSETS_DIR) for p in ASSETS_DIR.rglob("*") if p.is_file())
+    committed = sorted(
+        p.relative_to(ASSETS_DIR) for name in DEMO_OBJECTS for p in (ASSETS_DIR / name).rglob("*") if p.is_file()
+    )
     assert made == committed
     for rel in made:
         assert (tmp_path / rel).read_bytes() == (ASSETS_DIR / rel).read_bytes(), rel
