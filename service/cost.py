@@ -4,7 +4,8 @@ Admission (:mod:`service.admission`) weighs requests by this estimate: the image
 whether detection runs, the patches per region and the configured pipeline of each object's estimator. Per object:
 
 * detection (without a region): one patch per sliding-window position over the frame, as the model's camera
-  sees it (the frame resized by the model's focal length over the request's, :mod:`service.pipeline.camera`);
+  sees it (the frame resized by the model's focal length over the request's, :mod:`service.pipeline.camera`), at
+  each of the detection pyramid's levels (the frame resized by each of ``detect_scales``);
 * per region that gets a pose (``max(max_instances, detect_candidates)`` with detection, else one): its patches
   plus :data:`REGION_PATCHES` for aggregating them and PnP, once more per rescaled pass;
 * per final pose that is refined: :data:`REFINE_PATCHES`;
@@ -46,6 +47,14 @@ def windows(width: int, height: int, stride_px: int, scale_px: int) -> int:
     return -(-(width - start) // stride_px) * -(-(height - start) // stride_px)
 
 
+def pyramid_windows(config: PipelineConfig, width: int, height: int, scale_px: int) -> int:
+    """Sliding-window positions over every level of the detection pyramid of a ``width x height`` frame."""
+    return sum(
+        windows(max(1, round(width * s)), max(1, round(height * s)), config.detect_stride_px, scale_px)
+        for s in config.detect_scales
+    )
+
+
 def object_cost(config: PipelineConfig, meta: ModelMetadata, width: int, height: int, q: CostQuery) -> int:
     """The cost of one object's share of a request on a ``width x height`` image."""
     n = config.num_patches if q.num_patches is None else q.num_patches
@@ -56,7 +65,7 @@ def object_cost(config: PipelineConfig, meta: ModelMetadata, width: int, height:
     if q.focal_px is not None:  # the frame the detection runs on, in the model's camera
         width = max(1, round(width * meta.camera.fx / q.focal_px[0]))
         height = max(1, round(height * meta.camera.fy / q.focal_px[1]))
-    cost = windows(width, height, config.detect_stride_px, meta.heatmap_scale_px) if q.detection else 0
+    cost = pyramid_windows(config, width, height, meta.heatmap_scale_px) if q.detection else 0
     cost += regions * (n + REGION_PATCHES) + finals * (passes - 1) * (n + REGION_PATCHES)
     if config.refine:
         cost += finals * REFINE_PATCHES
@@ -70,8 +79,6 @@ def request_cost(objects: list[tuple[PipelineConfig, ModelMetadata]], width: int
 
 
 def detect_cost(objects: list[tuple[PipelineConfig, ModelMetadata]], width: int, height: int) -> int:
-    """The cost of a ``/detect`` request: decoding and each object's sliding window."""
+    """The cost of a ``/detect`` request: decoding and each object's sliding window over its pyramid."""
     decode = -(-width * height // DECODE_PIXELS_PER_UNIT)
-    return decode + sum(
-        windows(width, height, config.detect_stride_px, meta.heatmap_scale_px) for config, meta in objects
-    )
+    return decode + sum(pyramid_windows(config, width, height, meta.heatmap_scale_px) for config, meta in objects)

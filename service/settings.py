@@ -93,6 +93,11 @@ class Settings(BaseSettings):
     detect_candidates: int | None = Field(
         default=None, ge=1, description=f"detections that each get a pose before the best are kept; None: {PRESET}"
     )
+    detect_scales: Annotated[tuple[float, ...] | None, NoDecode] = Field(
+        default=None,
+        description=f"the detection pyramid's image scales, comma-separated (0.5: objects up to twice nearer than "
+        f"trained, 2: twice farther, at four times the detection's cost); None: {PRESET}",
+    )
     rescale: bool | None = Field(default=None, description=f"the rescaled pass (calibrated models); None: {PRESET}")
     weighted_pnp: bool | None = Field(
         default=None, description=f"corners weighted by their calibrated noise (calibrated models); None: {PRESET}"
@@ -113,6 +118,11 @@ class Settings(BaseSettings):
     def _known_preset(cls, v: str) -> str:
         preset(v)
         return v
+
+    @field_validator("detect_scales", mode="before")
+    @classmethod
+    def _split_scales(cls, v: object) -> object:
+        return tuple(x.strip() for x in v.split(",") if x.strip()) if isinstance(v, str) else v
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -141,6 +151,7 @@ class Settings(BaseSettings):
             num_patches=self.default_num_patches,
             max_instances=self.default_max_instances,
             detect_candidates=self.detect_candidates,
+            detect_scales=self.detect_scales,
             rescale=self.rescale,
             weighted_pnp=self.weighted_pnp,
             refine=self.refine,

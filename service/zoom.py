@@ -36,20 +36,25 @@ def resize_matrix(image_wh: tuple[int, int], resized_wh: tuple[int, int]) -> NDA
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
-def zoom_factor(t_m2c: ArrayLike, distance_mm: float, max_zoom: float, focal_ratio: float = 1.0) -> float:
+def zoom_factor(
+    t_m2c: ArrayLike, distance_mm: float, max_zoom: float, focal_ratio: float = 1.0, level: float = 1.0
+) -> float:
     """``s = focal_ratio |t_m2c| / distance_mm``, the distance ratio clipped to ``[1 / max_zoom, max_zoom]``
-    (``max_zoom >= 1``).
+    (``max_zoom >= 1``), a range the detection pyramid's ``level`` (``> 0``) widens: to ``level / max_zoom`` below
+    for a level under 1, to ``level * max_zoom`` above for one over 1 (the level found the object that much nearer
+    or farther than the training distances).
 
     ``focal_ratio`` is the calibration camera's focal length over the image's (``> 0``): the object's apparent
     size is ``f / |t|``, so an image of another focal length needs that much more zoom to show it as the
     calibration camera did at ``distance_mm``.
     """
-    if distance_mm <= 0 or max_zoom < 1 or not focal_ratio > 0:
+    if distance_mm <= 0 or max_zoom < 1 or not focal_ratio > 0 or not level > 0:
         raise ValueError(
-            f"need distance_mm > 0, max_zoom >= 1 and focal_ratio > 0, got {distance_mm}, {max_zoom}, {focal_ratio}"
+            f"need distance_mm > 0, max_zoom >= 1, focal_ratio > 0 and level > 0, got {distance_mm}, {max_zoom}, "
+            f"{focal_ratio}, {level}"
         )
     s = float(np.linalg.norm(np.asarray(t_m2c, dtype=np.float64))) / distance_mm
-    return focal_ratio * float(np.clip(s, 1.0 / max_zoom, max_zoom))
+    return focal_ratio * float(np.clip(s, min(level, 1.0) / max_zoom, max(level, 1.0) * max_zoom))
 
 
 def zoomed_view(

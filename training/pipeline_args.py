@@ -18,12 +18,24 @@ BOOL = argparse.BooleanOptionalAction
 PRESET = "default: the preset's"
 
 
+def scales_arg(text: str) -> tuple[float, ...]:
+    """``"1,0.5"`` -> ``(1.0, 0.5)``; ``argparse.ArgumentTypeError`` for anything else."""
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated scales such as 1,0.5, got {text!r}") from None
+
+
 def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     """``--preset`` and the overrides of module docstring."""
     p.add_argument("--preset", default="default", choices=sorted(PRESETS), help="pipeline preset (default: default)")
     p.add_argument(
         "--detect-candidates", type=int, metavar="N", help=f"detections posed before the best kept ({PRESET})"
     )
+    p.add_argument(
+        "--detect-scales", type=scales_arg, metavar="S,S,...",
+        help=f"the detection pyramid's image scales, e.g. 1,0.5 ({PRESET})",
+    )  # fmt: skip
     p.add_argument("--rescale", action=BOOL, help=f"the calibrated rescaled pass ({PRESET})")
     p.add_argument("--weighted-pnp", action=BOOL, help=f"corners weighted by their calibrated noise ({PRESET})")
     p.add_argument("--refine", action=BOOL, help=f"the silhouette refinement, models with a mesh ({PRESET})")
@@ -42,6 +54,7 @@ def pipeline_from_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
     ``p.error`` for invalid values."""
     overrides = Overrides(
         detect_candidates=args.detect_candidates,
+        detect_scales=args.detect_scales,
         rescale=args.rescale,
         weighted_pnp=args.weighted_pnp,
         refine=args.refine,

@@ -34,6 +34,9 @@ class PipelineConfig:
         detect_stride_px: sliding-window stride for detection (a multiple of the model's heatmap scale).
         detect_threshold: on the smoothed normalised detection score (1 = no evidence, :mod:`service.detection`).
         detect_sigma_cells: Gaussian smoothing of the detection score, in heatmap cells.
+        detect_scales: the detection pyramid's levels, each an image scale (``> 0``; 1 the frame as it is, 0.5 half
+            its size: objects up to twice nearer than the training distances), searched in this order
+            (:mod:`service.pipeline.detect`); a detection's first pass runs at its level.
         detect_candidates: with detection, the best ``max(detect_candidates, max_instances)`` detections each get
             a first-pass pose and the ``max_instances`` poses of highest pose score are kept, best first
             (``>= 1``; 1 with one instance: the paper, the detection of highest detection score).
@@ -54,6 +57,7 @@ class PipelineConfig:
     detect_stride_px: int = 16
     detect_threshold: float = 1.08
     detect_sigma_cells: float = 2.0
+    detect_scales: tuple[float, ...] = (1.0,)
     detect_candidates: int = 1
     max_patches_per_call: int = 256
     pnp: PnPConfig = field(default_factory=PnPConfig)
@@ -68,6 +72,9 @@ class PipelineConfig:
             raise ValueError(f"invalid pipeline config {self}")
         if self.detect_candidates < 1 or self.detect_stride_px <= 0 or not self.camera_tolerance >= 0:
             raise ValueError(f"invalid pipeline config {self}")
+        scales = self.detect_scales
+        if not scales or len(set(scales)) != len(scales) or not all(0 < s < float("inf") for s in scales):
+            raise ValueError(f"detect_scales must be distinct positive finite scales, got {scales}")
 
     def for_model(self, meta: ModelMetadata) -> PipelineConfig:
         """This configuration for ``meta``'s network: ``rescale`` and ``weighted_pnp`` kept only where the model
@@ -111,6 +118,7 @@ class Overrides:
     num_patches: int | None = None
     max_instances: int | None = None
     detect_candidates: int | None = None
+    detect_scales: tuple[float, ...] | None = None
     rescale: bool | None = None
     weighted_pnp: bool | None = None
     refine: bool | None = None

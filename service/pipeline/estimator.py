@@ -5,7 +5,7 @@
   differs; every later stage runs there, and the poses' ``corners_2d`` and ``region`` come back in the
   request's pixels (``R``, ``t`` are the same in both);
 * detect (:mod:`.detect`), unless a region is given: the ``max(detect_candidates, max_instances)`` best
-  detections;
+  detections over the pyramid's levels (``detect_scales``); each detection's first pass runs at its level;
 * propose (:mod:`.propose`): per region, patches -> heatmaps -> aggregation -> corner peaks -> PnP; with
   detection the ``max_instances`` poses of highest pose score are kept, best first;
 * rescale (:mod:`.rescale`, ``PipelineConfig.rescale``): each pose again at the calibrated apparent distance;
@@ -17,7 +17,8 @@ that order, so a seed gives the same poses on one machine. Each stage records it
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import ParamSpec, TypeVar
 
@@ -28,15 +29,17 @@ from service.heatmaps import MEAN, Aggregation
 from service.metadata import ModelMetadata
 from service.pipeline.camera import ModelCamera
 from service.pipeline.config import PAPER, PipelineConfig
-from service.pipeline.detect import Detector
+from service.pipeline.detect import Detector, pyramid
 from service.pipeline.propose import GlobalMaxima, PatchSampler, PoseRuleFactory, Proposer, UniformSampler
 from service.pipeline.refine import refiner_for
 from service.pipeline.rescale import Rescaler
 from service.pipeline.timing import Timings, recording
-from service.pipeline.types import Detection, PoseResult, Predict, Region, check_image, request_K
+from service.pipeline.types import Detection, PoseResult, Predict, Region, check_image, request_K, square_region
 from service.ply import TriangleMesh
 from service.refinement.score import DistanceField, signed_distance
 from service.undistort import is_distorted
+from service.virtual_camera import View
+from service.zoom import map_points
 
 StageArgs = ParamSpec("StageArgs")
 StageResult = TypeVar("StageResult")
@@ -95,10 +98,13 @@ class PoseEstimator:
         self.grid = self.proposer.grid
         self._K = meta.camera.K()
 
-    def detect(self, image_rgb: NDArray[np.uint8], max_instances: int | None = None) -> list[Detection]:
+    def detect(
+        self, image_rgb: NDArray[np.uint8], max_instances: int | None = None, levels: Mapping[float, View] | None = None
+    ) -> list[Detection]:
         """Detections in ``image_rgb`` (H, W, 3) uint8, best first, at most ``max_instances`` (default: the
-        configured number)."""
-        return self.detector(image_rgb, self.config.max_instances if max_instances is None else max_instances)
+        configured number), over the detection pyramid's ``levels`` (default: built for ``detect_scales``)."""
+        wanted = self.config.max_instances if max_instances is None else max_instances
+        return self.detector(image_rgb, wanted, levels)
 
     def estimate(
         self,
@@ -139,19 +145,37 @@ class PoseEstimator:
             view = seen.view
             rng = np.random.default_rng(seed)
             if region is not None:
-                regions = [seen.region_in(region)]
+                found = propose(view.image, view.K, seen.region_in(region), n, rng, sampler)
+                firsts = [] if found is None else [(found, 1.0)]
             else:
-                regions = [d.region for d in detect(view.image, max(wanted, self.config.detect_candidates))]
-            poses = [p for r in regions if (p := propose(view.image, view.K, r, n, rng, sampler)) is not None]
-            if region is None:  # best pose score first; sorted() is stable, so detection order breaks ties
-                poses = sorted(poses, key=lambda p: -p.score)[:wanted]
+                levels = pyramid(view.image, view.K, self.config.detect_scales)
+                detections = detect(view.image, max(wanted, self.config.detect_candidates), levels)
+                found_at = [(_first_pass(propose, levels[d.scale], d, n, rng), d.scale) for d in detections]
+                firsts = [(p, scale) for p, scale in found_at if p is not None]
+                # best pose score first; sorted() is stable, so detection order breaks ties
+                firsts = sorted(firsts, key=lambda ps: -ps[0].score)[:wanted]
+            poses = [p for p, _ in firsts]
             if self.rescaler is not None:
                 rescale = _after(cancel, self.rescaler)
-                poses = [rescale(view.image, view.K, p, n, rng) for p in poses]
+                poses = [rescale(view.image, view.K, p, n, rng, level) for p, level in firsts]
             if self.refiner is not None:
                 refine = _after(cancel, self.refiner)
                 poses = [refine(p, view.image, view.K) for p in poses]
         return [seen.pose_to_caller(p, region) for p in poses], timings
+
+
+def _first_pass(
+    propose: Callable[..., PoseResult | None], level: View, d: Detection, n: int, rng: np.random.Generator
+) -> PoseResult | None:
+    """The first pass of detection ``d`` in its pyramid ``level`` (``n`` patches in the region of the model's size
+    around its centre there), with ``corners_2d`` in the frame's pixels and ``region`` the detection's."""
+    if not level.resampled:
+        return propose(level.image, level.K, d.region, n, rng)
+    side = round(d.region.w * d.scale)
+    pose = propose(level.image, level.K, square_region(map_points(level.S, [d.centre_xy])[0], side), n, rng)
+    if pose is None:
+        return None
+    return dataclasses.replace(pose, corners_2d=map_points(np.linalg.inv(level.S), pose.corners_2d), region=d.region)
 
 
 def _after(

@@ -38,8 +38,11 @@ class Rescaler:
         first: PoseResult,
         n: int,
         rng: np.random.Generator,
+        level: float = 1.0,
     ) -> PoseResult:
         """``first`` re-estimated ``cal.passes`` times (``n`` patches each), with the calibrated bias divided out.
+        ``level`` is the detection pyramid's scale that found the object (it widens the zoom's range,
+        :func:`service.zoom.zoom_factor`).
 
         Each pass resizes the window of the image around the last pose's projected origin (clipped to the first
         region) by that pose's zoom factor, samples ``n`` patches in the region of the model's ``region_size_px``
@@ -57,7 +60,7 @@ class Rescaler:
         focal_ratio = float(np.sqrt(meta.camera.fx * meta.camera.fy / (K[0, 0] * K[1, 1])))
         for _ in range(self.cal.passes):
             with stage("infer"):
-                zoom = zoom_factor(pose.t_m2c, self.cal.distance_mm, self.cal.max_zoom, focal_ratio)
+                zoom = zoom_factor(pose.t_m2c, self.cal.distance_mm, self.cal.max_zoom, focal_ratio, level)
                 centre = np.clip(project(np.zeros((1, 3)), K, pose.R_m2c, pose.t_m2c)[0], lo, hi)
                 view, K_view, S = zoomed_view(image_rgb, K, zoom, centre, (side + meta.patch_size) // 2)
             found = self.propose(view, K_view, square_region(map_points(S, centre)[0], side), n, rng)

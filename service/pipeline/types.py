@@ -45,11 +45,14 @@ def square_region(centre_xy: ArrayLike, side_px: int) -> Region:
 
 @dataclass(frozen=True)
 class Detection:
-    """A detected object: the square region (side ``meta.region_size_px``) centred on it, its centre and score."""
+    """A detected object: the square region centred on it, its centre ``(x, y)`` px and score, and the
+    detection pyramid's ``scale`` it was found at (:mod:`service.pipeline.detect`; the region's side is the
+    model's ``region_size_px / scale``)."""
 
     region: Region
     centre_xy: tuple[float, float]
     score: float
+    scale: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from service.cost import (
@@ -43,9 +45,19 @@ def test_the_cost_of_each_stage() -> None:
     assert detection == windows(640, 480, 16, 8) + 64 + REGION_PATCHES
     # the default pipeline: 3 candidates, the rescaled passes and the refinement of the one pose kept
     full = object_cost(DEFAULT, CALIBRATED, 640, 480, CostQuery(detection=True))
-    assert full == windows(640, 480, 16, 8) + 3 * (64 + REGION_PATCHES) + 2 * (64 + REGION_PATCHES) + REFINE_PATCHES
+    levels = sum(windows(round(640 * s), round(480 * s), 16, 8) for s in DEFAULT.detect_scales)
+    assert full == levels + 3 * (64 + REGION_PATCHES) + 2 * (64 + REGION_PATCHES) + REFINE_PATCHES
     two = object_cost(DEFAULT, CALIBRATED, 640, 480, CostQuery(detection=True, max_instances=2))
     assert two - full == 2 * (64 + REGION_PATCHES) + REFINE_PATCHES  # one more pose kept: rescaled, refined
+
+
+def test_each_level_of_the_detection_pyramid_costs_its_windows() -> None:
+    pyramid = dataclasses.replace(PAPER, detect_scales=(1.0, 0.5, 2.0))
+    frame = CostQuery(detection=True)
+    levels = windows(640, 480, 16, 8) + windows(320, 240, 16, 8) + windows(1280, 960, 16, 8)
+    assert object_cost(pyramid, META, 640, 480, frame) == levels + 64 + REGION_PATCHES
+    assert detect_cost([(pyramid, META)], 640, 480) == 640 * 480 // DECODE_PIXELS_PER_UNIT + levels
+    assert object_cost(pyramid, META, 640, 480, CostQuery(detection=False)) == 64 + REGION_PATCHES
 
 
 def test_a_request_costs_its_decoding_and_every_objects_share() -> None:

@@ -47,6 +47,16 @@ def test_detect_candidates_default_to_three_and_come_from_the_environment(monkey
         Settings(detect_candidates=0)
 
 
+def test_the_detection_pyramid_comes_from_the_environment_and_is_validated(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("PATCHPOSE_PIPELINE", raising=False)
+    monkeypatch.setenv("PATCHPOSE_DETECT_SCALES", "1, 0.5,2")
+    assert Settings().pipeline_config().detect_scales == (1.0, 0.5, 2.0)
+    for bad in ("1,0", "1,1", "1,-0.5", "", "1,x"):
+        monkeypatch.setenv("PATCHPOSE_DETECT_SCALES", bad)
+        with pytest.raises(ValidationError):
+            Settings()
+
+
 def test_refinement_is_on_by_default_and_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("PATCHPOSE_PIPELINE", raising=False)
     monkeypatch.delenv("PATCHPOSE_REFINE", raising=False)

@@ -59,6 +59,14 @@ def test_zoom_factor_is_the_distance_ratio_clipped_and_the_bias_divides_out() ->
     assert zoom_factor([0.0, 0.0, 9000.0], 1000.0, 2.0, focal_ratio=0.5) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="focal_ratio"):
         zoom_factor([0.0, 0.0, 800.0], 1000.0, 2.0, focal_ratio=0.0)
+    # a pyramid level widens the range on its side only
+    assert zoom_factor([0.0, 0.0, 300.0], 1000.0, 2.0, level=0.5) == pytest.approx(0.3)
+    assert zoom_factor([0.0, 0.0, 100.0], 1000.0, 2.0, level=0.5) == pytest.approx(0.25)
+    assert zoom_factor([0.0, 0.0, 9000.0], 1000.0, 2.0, level=0.5) == pytest.approx(2.0)
+    assert zoom_factor([0.0, 0.0, 3000.0], 1000.0, 2.0, level=2.0) == pytest.approx(3.0)
+    assert zoom_factor([0.0, 0.0, 100.0], 1000.0, 2.0, level=2.0) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="level"):
+        zoom_factor([0.0, 0.0, 800.0], 1000.0, 2.0, level=0.0)
     np.testing.assert_allclose(debiased_translation([0.0, 0.0, 1050.0], 0.05), [0.0, 0.0, 1000.0])
     with pytest.raises(ValueError, match="exceed -1"):
         debiased_translation([0.0, 0.0, 1.0], -1.0)
