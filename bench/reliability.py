@@ -469,13 +469,13 @@ def cropped_sample() -> bytes:
 
 
 def cropped(kind: Kind) -> Kind:
-    """``kind`` on :func:`cropped_sample`: its region moved with the crop and, for ``/pose``, the sample's camera
-    with its principal point moved with it (a crop is not the training camera's frame)."""
+    """``kind`` on :func:`cropped_sample`: its region moved with the crop and the sample's camera with its
+    principal point moved with it (a crop is not the training camera's frame)."""
     fields = dict(kind.fields)
     if "region" in fields:
         r = json.loads(fields["region"])
         fields["region"] = json.dumps({**r, "x": r["x"] - CROP_XY[0], "y": r["y"] - CROP_XY[1]})
-    if kind.path.startswith("/pose"):
+    if kind.path.startswith(("/pose", "/detect")):
         K = json.loads((SAMPLE.parent / "gt.json").read_text())[SAMPLE.name]["K"]
         camera = {"fx": K[0][0], "fy": K[1][1], "cx": K[0][2] - CROP_XY[0], "cy": K[1][2] - CROP_XY[1]}
         fields["camera"] = json.dumps(camera)

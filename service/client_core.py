@@ -242,10 +242,13 @@ overlay_call = drawn(pose_call)
 
 
 def detect_call(
-    image: ImageInput, objects: list[str] | str | None = None, max_instances: int | None = None
+    image: ImageInput,
+    objects: list[str] | str | None = None,
+    max_instances: int | None = None,
+    camera: CameraInput | None = None,
 ) -> Call[DetectResponse]:
-    """Regions where each object is found."""
-    fields = pose_form(objects, max_instances=max_instances)
+    """Regions where each object is found in ``image`` taken by ``camera`` (as :func:`pose_call`'s), in its pixels."""
+    fields = pose_form(objects, camera, max_instances=max_instances)
     read = functools.partial(parse, model=DetectResponse)
     return Call("POST", "/detect", read, data=fields, files={"image": encode_image(image)})
 

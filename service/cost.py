@@ -47,6 +47,14 @@ def windows(width: int, height: int, stride_px: int, scale_px: int) -> int:
     return -(-(width - start) // stride_px) * -(-(height - start) // stride_px)
 
 
+def model_frame(meta: ModelMetadata, width: int, height: int, focal_px: tuple[float, float] | None) -> tuple[int, int]:
+    """The size of a ``width x height`` frame of focal lengths ``focal_px`` (``None``: the model's) in the model's
+    camera (:mod:`service.pipeline.camera`)."""
+    if focal_px is None:
+        return width, height
+    return max(1, round(width * meta.camera.fx / focal_px[0])), max(1, round(height * meta.camera.fy / focal_px[1]))
+
+
 def pyramid_windows(config: PipelineConfig, width: int, height: int, scale_px: int) -> int:
     """Sliding-window positions over every level of the detection pyramid of a ``width x height`` frame."""
     return sum(
@@ -62,9 +70,7 @@ def object_cost(config: PipelineConfig, meta: ModelMetadata, width: int, height:
     regions = max(wanted, config.detect_candidates) if q.detection else 1
     finals = wanted if q.detection else 1
     passes = 1 + (meta.rescale.passes if config.rescale and meta.rescale is not None else 0)
-    if q.focal_px is not None:  # the frame the detection runs on, in the model's camera
-        width = max(1, round(width * meta.camera.fx / q.focal_px[0]))
-        height = max(1, round(height * meta.camera.fy / q.focal_px[1]))
+    width, height = model_frame(meta, width, height, q.focal_px)  # the frame the detection runs on
     cost = pyramid_windows(config, width, height, meta.heatmap_scale_px) if q.detection else 0
     cost += regions * (n + REGION_PATCHES) + finals * (passes - 1) * (n + REGION_PATCHES)
     if config.refine:
@@ -78,7 +84,16 @@ def request_cost(objects: list[tuple[PipelineConfig, ModelMetadata]], width: int
     return decode + sum(object_cost(config, meta, width, height, q) for config, meta in objects)
 
 
-def detect_cost(objects: list[tuple[PipelineConfig, ModelMetadata]], width: int, height: int) -> int:
-    """The cost of a ``/detect`` request: decoding and each object's sliding window over its pyramid."""
+def detect_cost(
+    objects: list[tuple[PipelineConfig, ModelMetadata]],
+    width: int,
+    height: int,
+    focal_px: tuple[float, float] | None = None,
+) -> int:
+    """The cost of a ``/detect`` request: decoding and each object's sliding window over its pyramid, on the frame
+    as the model's camera sees it (``focal_px``: the request's ``(fx, fy)``; ``None``: the model's own)."""
     decode = -(-width * height // DECODE_PIXELS_PER_UNIT)
-    return decode + sum(pyramid_windows(config, width, height, meta.heatmap_scale_px) for config, meta in objects)
+    return decode + sum(
+        pyramid_windows(config, *model_frame(meta, width, height, focal_px), meta.heatmap_scale_px)
+        for config, meta in objects
+    )

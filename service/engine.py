@@ -196,14 +196,21 @@ class Engine:
         max_instances: int | None,
         deadline: Deadline | None = None,
         arrival: Arrival | None = None,
+        K: NDArray[np.float64] | None = None,
+        distortion: NDArray[np.float64] | None = None,
     ) -> Answer:
-        """The regions where each of ``objects`` (all when ``None``) is found in ``data``, best score first; the
-        errors of :meth:`pose`."""
+        """The regions where each of ``objects`` (all when ``None``) is found in ``data`` seen with ``K`` and
+        ``distortion`` (as :class:`PoseQuery`'s), best score first, in ``data``'s pixels; the errors of
+        :meth:`pose`."""
         deadline = deadline or Deadline(None)
         selected = self.registry.select(objects)
         t0 = time.perf_counter()
         header = probe_image(data, self.limits)
-        cost = detect_cost([(m.estimator.config, m.model.meta) for m in selected], header.width, header.height)
+        metas = [(m.name, m.model.meta) for m in selected]
+        check_camera(K, header.width, header.height, metas, self.limits.max_pixels)
+        focal = None if K is None else (float(K[0, 0]), float(K[1, 1]))
+        configs = [(m.estimator.config, m.model.meta) for m in selected]
+        cost = detect_cost(configs, header.width, header.height, focal)
         self._check_cost(cost)
         async with self.admission.admitted(cost, deadline, arrival):
             queue_ms = (time.perf_counter() - t0) * 1e3
@@ -212,7 +219,7 @@ class Engine:
 
             def run(served: ServedModel) -> tuple[list[Detection], Timings]:
                 with self._guarded(deadline), recording() as t:
-                    return served.estimator.detect(image, max_instances), t
+                    return served.estimator.detect(image, max_instances, K, distortion), t
 
             outputs = await fan_out(selected, run, self.limiter)
         timings, detections = Timings(), []

@@ -1,4 +1,4 @@
-"""The camera stage: the image undistorted and resampled into the model's own camera; poses mapped back.
+"""The camera stage: the image undistorted and resampled into the model's own camera; poses and detections mapped back.
 
 The network was trained at one focal length (the model's ``camera``), without lens distortion: it sees an object
 at the apparent size it learnt only through that focal length. :class:`ModelCamera` takes a frame of any camera
@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.metadata import ModelMetadata
 from service.pipeline.timing import stage
-from service.pipeline.types import PoseResult, Region
+from service.pipeline.types import Detection, PoseResult, Region
 from service.undistort import distort_points, distortion_or_none, undistort_image, undistort_points
 from service.virtual_camera import View, focal_scale, virtual_view
 from service.zoom import map_points
@@ -66,6 +66,13 @@ class Seen:
             return pose if region is None else dataclasses.replace(pose, region=region)
         mapped = region or _covering(self.to_caller(_outline(pose.region)))
         return dataclasses.replace(pose, corners_2d=self.to_caller(pose.corners_2d), region=mapped)
+
+    def detection_to_caller(self, d: Detection) -> Detection:
+        """Detection ``d`` found in the view with its ``centre_xy`` and ``region`` in the caller's pixels."""
+        if self.identity:
+            return d
+        (x, y), region = self.to_caller([d.centre_xy])[0], _covering(self.to_caller(_outline(d.region)))
+        return dataclasses.replace(d, centre_xy=(float(x), float(y)), region=region)
 
 
 def _outline(region: Region) -> NDArray[np.float64]:

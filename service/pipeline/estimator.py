@@ -18,7 +18,7 @@ that order, so a seed gives the same poses on one machine. Each stage records it
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ParamSpec, TypeVar
 
@@ -99,12 +99,21 @@ class PoseEstimator:
         self._K = meta.camera.K()
 
     def detect(
-        self, image_rgb: NDArray[np.uint8], max_instances: int | None = None, levels: Mapping[float, View] | None = None
+        self,
+        image_rgb: NDArray[np.uint8],
+        max_instances: int | None = None,
+        K: NDArray[np.float64] | None = None,
+        distortion: ArrayLike | None = None,
     ) -> list[Detection]:
-        """Detections in ``image_rgb`` (H, W, 3) uint8, best first, at most ``max_instances`` (default: the
-        configured number), over the detection pyramid's ``levels`` (default: built for ``detect_scales``)."""
+        """Detections in ``image_rgb`` (H, W, 3) uint8 seen with ``K`` (3, 3) (default: the model's camera) and lens
+        ``distortion`` (as :meth:`estimate`), best first, at most ``max_instances`` (default: the configured number).
+        They are found in the model's camera; ``centre_xy`` and ``region`` are pixels of ``image_rgb``."""
+        check_image(image_rgb)
         wanted = self.config.max_instances if max_instances is None else max_instances
-        return self.detector(image_rgb, wanted, levels)
+        seen = self.camera(image_rgb, request_K(K, self._K), distortion)
+        view = seen.view
+        found = self.detector(view.image, wanted, pyramid(view.image, view.K, self.config.detect_scales))
+        return [seen.detection_to_caller(d) for d in found]
 
     def estimate(
         self,
@@ -139,7 +148,7 @@ class PoseEstimator:
             raise ValueError("a first-pass sampler's centres are pixels of the model's own camera, not of K")
         n = self.config.num_patches if num_patches is None else num_patches
         wanted = self.config.max_instances if max_instances is None else max_instances
-        detect, propose = _after(cancel, self.detect), _after(cancel, self.proposer)
+        detect, propose = _after(cancel, self.detector), _after(cancel, self.proposer)
         with recording() as timings:
             seen = self.camera(image_rgb, K, distortion)
             view = seen.view

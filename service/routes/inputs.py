@@ -209,6 +209,6 @@ def pose_query(options: PoseOptions, settings: Settings) -> PoseQuery:
 
 def reject_pose_only(options: PoseOptions) -> None:
     """422 when ``/detect`` gets an option that only ``/pose`` uses."""
-    given = [k for k in ("camera", "region", "num_patches", "seed", "quality") if getattr(options, k) is not None]
+    given = [k for k in ("region", "num_patches", "seed", "quality") if getattr(options, k) is not None]
     if given:
-        raise InvalidFieldError(f"/detect does not take {', '.join(given)} (only objects and max_instances)")
+        raise InvalidFieldError(f"/detect does not take {', '.join(given)} (only objects, camera and max_instances)")

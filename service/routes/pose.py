@@ -60,7 +60,9 @@ async def pose(
     summary="regions where each object is found",
     response_model=schemas.DetectResponse,
     responses=ERRORS,
-    openapi_extra=image_request_body("the image (multipart field `image`, or `image_base64` in JSON), objects"),
+    openapi_extra=image_request_body(
+        "the image (multipart field `image`, or `image_base64` in JSON), objects, camera, max_instances"
+    ),
 )
 async def detect(
     request: Request, timeout: str | None = Header(default=None, alias=TIMEOUT_HEADER, description=TIMEOUT_DOC)
@@ -75,11 +77,13 @@ async def detect(
     ):
         req = await read_image_request(request, settings, hold, deadline)
         opts = req.options
-        pose_query(opts, settings)  # the same limits as /pose
+        query = pose_query(opts, settings)  # the same limits and camera as /pose
         reject_pose_only(opts)
 
         async def work() -> Response:
-            answer = await engine.detect(req.data, opts.objects, opts.max_instances, deadline, arrival)
+            answer = await engine.detect(
+                req.data, opts.objects, opts.max_instances, deadline, arrival, query.K, query.distortion
+            )
             return Response(content=detect_response(answer).model_dump_json(), media_type=JSON)
 
         return await until_disconnect(request, deadline, work, metrics_of(request))

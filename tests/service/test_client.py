@@ -299,7 +299,7 @@ def test_both_clients_send_identical_requests(tmp_path: Path) -> None:
         ("pose", (rgb,), {"objects": ["ape", "can"], "camera": camera, "region": (1, 2, 3, 4), "seed": 7}),
         ("pose", (path,), {"num_patches": 32, "max_instances": 2}),
         ("overlay", (b"\x89PNG",), {"objects": "ape", "region": {"x": 0, "y": 0, "w": 2, "h": 2}}),
-        ("detect", (str(path),), {"objects": ["ape"], "max_instances": 1}),
+        ("detect", (str(path),), {"objects": ["ape"], "max_instances": 1, "camera": camera}),
         ("models", (), {}),
         ("ready", (), {}),
         ("live", (), {}),
@@ -342,6 +342,7 @@ def test_both_clients_send_identical_requests(tmp_path: Path) -> None:
     assert b'filename="image.png"' in first
     assert b'name="num_patches"\r\n\r\n32\r\n' in sent["sync"][1][3]
     assert b'filename="a.jpg"' in sent["sync"][3][3]
+    assert b'name="camera"' in sent["sync"][3][3]
 
 
 def test_public_methods_keep_their_signatures_and_docs() -> None:
@@ -349,7 +350,11 @@ def test_public_methods_keep_their_signatures_and_docs() -> None:
     client = PoseClient("http://x", transport=transport)
     aclient = AsyncPoseClient("http://x", transport=transport)
     params = ["image", "objects", "camera", "region", "num_patches", "seed", "max_instances", "quality"]
-    for name, expected in [("pose", params), ("overlay", params), ("detect", ["image", "objects", "max_instances"])]:
+    for name, expected in [
+        ("pose", params),
+        ("overlay", params),
+        ("detect", ["image", "objects", "max_instances", "camera"]),
+    ]:
         for method in (getattr(client, name), getattr(aclient, name)):
             assert list(inspect.signature(method).parameters) == expected
             assert method.__name__ == name

@@ -57,8 +57,10 @@ class FakeEstimator:
         self.calls.append((image.shape, *args))
         return self.poses, self.timings
 
-    def detect(self, image: NDArray[np.uint8], max_instances: int | None) -> list[Detection]:
-        self.calls.append((image.shape, max_instances))
+    def detect(
+        self, image: NDArray[np.uint8], max_instances: int | None, K: Any = None, distortion: Any = None
+    ) -> list[Detection]:
+        self.calls.append((image.shape, max_instances, K, distortion))
         with stage("detect"):
             time.sleep(0.01)
         return self.detections

@@ -155,6 +155,25 @@ def test_detect_finds_the_square(client: TestClient, image_png: bytes) -> None:
     assert res.timings_ms.infer_ms > 0
 
 
+def test_detect_through_twice_the_focal_length_finds_the_square_in_the_callers_pixels(
+    client: TestClient, image_png: bytes
+) -> None:
+    """The enlarged frame of the test above, detected in the model's camera: centre and region come back in the
+    enlarged frame's pixels (twice the native ones); without the camera such a frame is refused."""
+    cam = SMALL_CAMERA
+    big = png_bytes(cv2.resize(synthetic_image(), (640, 480), interpolation=cv2.INTER_LINEAR))
+    doubled = json.dumps({"fx": 2 * cam.fx, "fy": 2 * cam.fy, "cx": 2 * cam.cx + 0.5, "cy": 2 * cam.cy + 0.5})
+    native = client.post("/detect", files={"image": ("x.png", image_png, "image/png")}, data={"objects": "ape"})
+    files = {"image": ("x.png", big, "image/png")}
+    r = client.post("/detect", files=files, data={"objects": "ape", "camera": doubled})
+    assert r.status_code == 200, r.text
+    (a,), (b,) = (DetectResponse.model_validate(x.json()).detections for x in (native, r))
+    np.testing.assert_allclose(b.centre_xy, 2 * np.asarray(a.centre_xy) + 0.5, atol=1.0)
+    assert abs(b.region.w - 2 * a.region.w) <= 2
+    assert abs(b.region.x - (2 * a.region.x + 0.5)) <= 2
+    assert_error(client.post("/detect", files=files, data={"objects": "ape"}), 422, "invalid_field")
+
+
 def test_overlay_is_a_png_of_the_input_with_boxes(
     client: TestClient, image_png: bytes, image: NDArray[np.uint8]
 ) -> None:

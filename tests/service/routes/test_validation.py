@@ -203,6 +203,7 @@ def test_a_huge_frame_is_refused_for_detection_but_served_with_a_region(client: 
     r = form(client, big, objects="ape", camera=camera)
     assert (r.status_code, r.json()["code"]) == (413, "too_costly")
     assert r.json()["cost"] > r.json()["max_cost"]
-    d = form(client, big, path="/detect", objects="ape,can")
+    d = form(client, big, path="/detect", objects="ape,can", camera=camera)
     assert (d.status_code, d.json()["code"]) == (413, "too_costly")
+    assert form(client, big, path="/detect", objects="ape").json()["code"] == "invalid_field"  # not its camera's size
     assert form(client, big, objects="ape", region=REGION, camera=camera).status_code == 200
