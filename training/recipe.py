@@ -327,6 +327,10 @@ def _reference(r: _Reader) -> Reference:
         add_adi_10pct=r.number("add_adi_10pct"),
         source=r.string("source"),
     )
+    try:
+        parse_duration(out.budget)
+    except DurationError as exc:
+        r.fail(str(exc), "budget")
     r.done()
     return out
 

@@ -53,6 +53,10 @@ def test_a_recipe_round_trips_through_its_toml(name: str, tmp_path: Path) -> Non
     assert recipe_from_dict(recipe.to_dict()) == recipe
 
 
+REFERENCE = {"budget": "2h", "object": "mug", "set": "unoccluded", "proj_2d_5px": 0.5, "add_adi_10pct": 0.2}
+REFERENCE["source"] = "docs"
+
+
 def _tiny() -> dict[str, Any]:
     return tomllib.loads(TINY.read_text())
 
@@ -73,6 +77,10 @@ def _tiny() -> dict[str, Any]:
         (lambda d: d.update(default_budget="two hours"), "default_budget: expected a duration"),
         (lambda d: d["validation"].update(distance_mm=900.0), "validation.distance_mm: only the calibration"),
         (lambda d: d["phases"][0].update(iterations="many"), "phases[0].iterations: expected an integer"),
+        (
+            lambda d: d.update(reference=[dict(REFERENCE, budget="soon")]),
+            "reference[0].budget: expected a duration",
+        ),
     ],
 )
 def test_a_broken_recipe_is_refused_naming_the_key(change: Callable[[dict[str, Any]], object], message: str) -> None:
