@@ -221,7 +221,15 @@ def pose_call(
     """Poses of the objects in ``image`` (``objects``: default all the server has) taken by ``camera`` (any
     :data:`CameraInput`; default: each model's training camera, which the server applies only to an image of its
     size); ``quality="fast"`` asks for the paper's single pass."""
-    fields = pose_form(objects, camera, region, num_patches, seed, max_instances, quality)
+    fields = pose_form(
+        objects,
+        camera=camera,
+        region=region,
+        num_patches=num_patches,
+        seed=seed,
+        max_instances=max_instances,
+        quality=quality,
+    )
     read = functools.partial(parse, model=PoseResponse)
     return Call("POST", "/pose", read, data=fields, files={"image": encode_image(image)})
 
@@ -248,7 +256,7 @@ def detect_call(
     camera: CameraInput | None = None,
 ) -> Call[DetectResponse]:
     """Regions where each object is found in ``image`` taken by ``camera`` (as :func:`pose_call`'s), in its pixels."""
-    fields = pose_form(objects, camera, max_instances=max_instances)
+    fields = pose_form(objects, camera=camera, max_instances=max_instances)
     read = functools.partial(parse, model=DetectResponse)
     return Call("POST", "/detect", read, data=fields, files={"image": encode_image(image)})
 

@@ -62,6 +62,7 @@ def camera_of(camera: CameraInput) -> Camera:
 
 def pose_form(
     objects: list[str] | str | None = None,
+    *,
     camera: CameraInput | None = None,
     region: RegionInput | None = None,
     num_patches: int | None = None,

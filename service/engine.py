@@ -160,8 +160,7 @@ class Engine:
             image, decode_ms = await self._decode(data)
             height, width = image.shape[:2]
             if query.region is not None:
-                check_region(query.region, width, height, max(m.model.meta.heatmap_scale_px for m in selected))
-                for name, meta in metas:  # and in each model's camera, where the region is resized
+                for name, meta in metas:  # in each model's camera, where the region is resized
                     scale = (1.0, 1.0) if query.K is None else focal_scale(query.K, (meta.camera.fx, meta.camera.fy))
                     check_region(query.region, width, height, meta.heatmap_scale_px, scale, name)
 

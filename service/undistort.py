@@ -44,7 +44,10 @@ def is_distorted(dist: ArrayLike | None) -> bool:
 
 def distortion_or_none(dist: ArrayLike | None) -> NDArray[np.float64] | None:
     """``dist`` as :func:`coefficients`, or ``None`` where it has no non-zero coefficient (or is ``None``)."""
-    return coefficients(dist) if dist is not None and is_distorted(dist) else None
+    if dist is None:
+        return None
+    d = coefficients(dist)
+    return d if d.any() else None
 
 
 @functools.lru_cache(maxsize=MAP_CACHE_SIZE)

@@ -60,6 +60,12 @@ class ObjectSidecar:
             "symmetries_discrete": [list(s) for s in self.symmetries_discrete],
         }
 
+    def write(self, folder: Path) -> Path:
+        """Write this sidecar as ``folder/object.json``; returns its path."""
+        path = Path(folder) / SIDECAR_NAME
+        path.write_text(json.dumps(self.to_json(), indent=1) + "\n")
+        return path
+
     @staticmethod
     def read(path: Path) -> ObjectSidecar:
         raw = json.loads(Path(path).read_text())
@@ -331,9 +337,7 @@ def write_demo_objects(out_dir: Path = ASSETS_DIR) -> list[Path]:
         sidecar = ObjectSidecar(
             name=name, obj_id=obj_id, mesh=file_name, symmetries_continuous=CAN_SYMMETRY if name == "can" else ()
         )
-        path = folder / SIDECAR_NAME
-        path.write_text(json.dumps(sidecar.to_json(), indent=1) + "\n")
-        sidecars.append(path)
+        sidecars.append(sidecar.write(folder))
     return sidecars
 
 

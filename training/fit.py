@@ -20,7 +20,6 @@ progress and the fit's remaining time (:mod:`training.fit_progress`).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import shutil
@@ -38,6 +37,7 @@ from service.metadata import MetadataError
 from service.pipeline.config import DEFAULT
 from training.budget import BudgetError, Plan, Throughput, describe_plan, estimate, plan_budget
 from training.calibrate import REPORT_FILE, CalibrationError, calibrate
+from training.checkpoint import CHECKPOINT_FILE
 from training.demo_objects import DEMO_OBJECTS, SIDECAR_NAME, ObjectSidecar
 from training.duration import DurationError, parse_duration
 from training.eval.config import EvalConfig
@@ -47,7 +47,7 @@ from training.export import ExportError, export, write_samples, write_validation
 from training.fit_progress import FitProgress
 from training.fit_render import Machine, render, render_training_set
 from training.fit_state import FitState, FitStateError
-from training.fit_steps import DATA_DIR, measure_throughput, train_phase
+from training.fit_steps import DATA_DIR, measure_throughput, run_dir, train_phase
 from training.loop import TrainingError, interrupt_on_sigterm
 from training.mesh import MeshError, load_mesh, save_ply
 from training.mesh_units import UnitsError, infer_units
@@ -149,7 +149,7 @@ def prepare_mesh(opts: FitOptions, mesh_dir: Path) -> dict[str, Any]:
         opts.name, opts.obj_id, out.name, 1.0, continuous,
         tuple(tuple(float(x) for x in np.asarray(S).reshape(16)) for S in discrete),
     )  # fmt: skip
-    (mesh_dir / SIDECAR_NAME).write_text(json.dumps(sidecar_out.to_json(), indent=2) + "\n")
+    sidecar_out.write(mesh_dir)
     as_is = opts.mesh in DEMO_OBJECTS and opts.texture is None and opts.units_to_mm is None and flag == "auto"
     return {
         # a demo object renders from its own file: the test pool's occluders are the *other* demo objects
@@ -202,7 +202,7 @@ def build_steps(opts: FitOptions, work: Path, plan: Plan, tp: Throughput, mesh: 
     for rs in r.renders:
         steps.append(Step(
             f"render:{rs.name}", f"rendering {rs.name} ({rs.num_images} images)", rs.num_images * rs_,
-            quiet(partial(render_training_set, mesh, root, rs, m, opts.obj_id)),
+            quiet(partial(render_training_set, mesh, root, rs, m, oid)),
         ))  # fmt: skip
     val, cal = r.validation, r.calibration
     steps.append(Step(
@@ -218,10 +218,10 @@ def build_steps(opts: FitOptions, work: Path, plan: Plan, tp: Throughput, mesh: 
             f"render:test:{t.name}", f"rendering test {t.name} ({t.num_images})", t.num_images * rs_,
             quiet(partial(
                 render, mesh, root, f"test_{t.name}", t.num_images, t.occlusion, t.seed, "test", m, depth=t.depth,
-                obj_id=opts.obj_id,
+                obj_id=oid,
             )),
         ))  # fmt: skip
-    est = estimate(r, tp)
+    est = plan.estimate
     n = len(r.phases)
     for k, p in enumerate(r.phases):
 
@@ -235,7 +235,7 @@ def build_steps(opts: FitOptions, work: Path, plan: Plan, tp: Throughput, mesh: 
         steps.append(
             Step(f"train:{k + 1}", f"phase {k + 1}/{n}: {p.iterations} iterations", est.phases_s[k], run_phase)
         )
-    last_ckpt = work / "runs" / f"p{n}" / "ckpt.pt"
+    last_ckpt = run_dir(work, n - 1) / CHECKPOINT_FILE
 
     def run_export(_: Callable[[float, str], None]) -> None:
         export(last_ckpt, opts.out)

@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from training.budget import Throughput, width_key
+from training.checkpoint import CHECKPOINT_FILE
 from training.fit_render import Machine, render, render_split
 from training.recipe import Phase, Recipe, RenderSet
 from training.train import DistContext, parse_args, prepare_run, run_training
@@ -74,13 +75,13 @@ def train_phase(
         "--threads", str(machine.threads), "--resume", "--no-progress",
     ]  # fmt: skip
     if p.init == "previous":
-        argv += ["--init", str(run_dir(work, k - 1) / "ckpt.pt")]
+        argv += ["--init", str(run_dir(work, k - 1) / CHECKPOINT_FILE)]
     args = parse_args(argv)
     inputs, cfg = prepare_run(args)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    resume = (out / "ckpt.pt").is_file()  # an interrupted phase goes on from its checkpoint
+    resume = (out / CHECKPOINT_FILE).is_file()  # an interrupted phase goes on from its checkpoint
     run_training(inputs, cfg, out, DistContext(0, 1, device), resume, progress=False, init=args.init, on_step=on_step)
-    return out / "ckpt.pt"
+    return out / CHECKPOINT_FILE
 
 
 PROBE_RENDERS = (1, 5)

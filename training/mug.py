@@ -10,7 +10,6 @@ Model frame: the body's axis is z (the base at z = -height / 2), the handle on +
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from training.demo_objects import ASSETS_DIR, SIDECAR_NAME, ObjectSidecar, save_obj
+from training.demo_objects import ASSETS_DIR, ObjectSidecar, save_obj
 from training.mesh import Mesh, mesh_from_arrays
 
 MUG_OBJ_ID = 4
@@ -186,10 +185,7 @@ def write_mug(out_dir: Path = ASSETS_DIR) -> Path:
     folder = Path(out_dir) / "mug"
     folder.mkdir(parents=True, exist_ok=True)
     save_obj(make_mug(), folder / MUG_FILE)
-    sidecar = ObjectSidecar(name="mug", obj_id=MUG_OBJ_ID, mesh=MUG_FILE)
-    path = folder / SIDECAR_NAME
-    path.write_text(json.dumps(sidecar.to_json(), indent=1) + "\n")
-    return path
+    return ObjectSidecar(name="mug", obj_id=MUG_OBJ_ID, mesh=MUG_FILE).write(folder)
 
 
 def main(argv: list[str] | None = None) -> int:

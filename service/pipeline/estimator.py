@@ -159,7 +159,8 @@ class PoseEstimator:
             else:
                 levels = pyramid(view.image, view.K, self.config.detect_scales)
                 detections = detect(view.image, max(wanted, self.config.detect_candidates), levels)
-                found_at = [(_first_pass(propose, levels[d.scale], d, n, rng), d.scale) for d in detections]
+                side = self.meta.region_size_px
+                found_at = [(_first_pass(propose, levels[d.scale], d, side, n, rng), d.scale) for d in detections]
                 firsts = [(p, scale) for p, scale in found_at if p is not None]
                 # best pose score first; sorted() is stable, so detection order breaks ties
                 firsts = sorted(firsts, key=lambda ps: -ps[0].score)[:wanted]
@@ -174,13 +175,17 @@ class PoseEstimator:
 
 
 def _first_pass(
-    propose: Callable[..., PoseResult | None], level: View, d: Detection, n: int, rng: np.random.Generator
+    propose: Callable[..., PoseResult | None],
+    level: View,
+    d: Detection,
+    side: int,
+    n: int,
+    rng: np.random.Generator,
 ) -> PoseResult | None:
-    """The first pass of detection ``d`` in its pyramid ``level`` (``n`` patches in the region of the model's size
-    around its centre there), with ``corners_2d`` in the frame's pixels and ``region`` the detection's."""
+    """The first pass of detection ``d`` in its pyramid ``level`` (``n`` patches in the region of ``side`` px, the
+    model's, around its centre there), with ``corners_2d`` in the frame's pixels and ``region`` the detection's."""
     if not level.resampled:
         return propose(level.image, level.K, d.region, n, rng)
-    side = round(d.region.w * d.scale)
     pose = propose(level.image, level.K, square_region(map_points(level.S, [d.centre_xy])[0], side), n, rng)
     if pose is None:
         return None

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import anyio
-import numpy as np
 from fastapi import Request
 from pydantic import ValidationError
 
@@ -35,7 +34,7 @@ from service.pipeline.types import Region
 from service.routes.body import BodyHold, read_body, read_form, too_large
 from service.schemas import PoseJSONRequest, PoseOptions
 from service.settings import Settings
-from service.undistort import DISTORTION_FIELDS
+from service.undistort import DISTORTION_FIELDS, distortion_or_none
 
 MULTIPART = "multipart/form-data"
 JSON = "application/json"
@@ -194,11 +193,11 @@ def pose_query(options: PoseOptions, settings: Settings) -> PoseQuery:
     if options.max_instances is not None and options.max_instances > settings.max_instances_limit:
         raise InvalidFieldError(f"max_instances must be at most {settings.max_instances_limit}", field="max_instances")
     cam, reg = options.camera, options.region
-    dist = None if cam is None else np.array([getattr(cam, k) for k in DISTORTION_FIELDS])
+    dist = None if cam is None else distortion_or_none([getattr(cam, k) for k in DISTORTION_FIELDS])
     return PoseQuery(
         objects=options.objects,
         K=None if cam is None else K_from_intrinsics(cam.fx, cam.fy, cam.cx, cam.cy),
-        distortion=dist if dist is not None and dist.any() else None,
+        distortion=dist,
         region=None if reg is None else Region(x=reg.x, y=reg.y, w=reg.w, h=reg.h),
         num_patches=options.num_patches,
         seed=options.seed,

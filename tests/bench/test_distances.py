@@ -15,14 +15,14 @@ from training import synth
 
 def test_every_band_is_a_synth_distance_range() -> None:
     bench = load_script("distances")
-    assert bench.BANDS["trained 600-1000 mm"] == "600-1000"
     for distance in bench.BANDS.values():
         args = synth.build_parser().parse_args(
             ["--mesh", "box", "--out", "x", "--num-images", "1", "--distance", distance]
         )
         assert args.distance == tuple(float(v) for v in distance.split("-"))
     default = synth.build_parser().parse_args(["--mesh", "box", "--out", "x", "--num-images", "1"]).distance
-    assert default == (600.0, 1000.0)  # the trained band is the training renders' range
+    trained = bench.BANDS["trained 600-1000 mm"]
+    assert default == tuple(float(v) for v in trained.split("-"))  # the trained band is the training renders' range
 
 
 def test_a_row_counts_detections_rates_and_the_median_distance_error() -> None:

@@ -102,7 +102,8 @@ def test_camera_takes_a_matrix_with_optional_distortion_or_the_intrinsics() -> N
 
 
 def test_pose_form_fields() -> None:
-    fields = pose_form(["ape", "can"], {"fx": 1, "fy": 2, "cx": 3, "cy": 4}, (1, 2, 3, 4), 32, 7, 2)
+    camera = {"fx": 1, "fy": 2, "cx": 3, "cy": 4}
+    fields = pose_form(["ape", "can"], camera=camera, region=(1, 2, 3, 4), num_patches=32, seed=7, max_instances=2)
     assert fields["objects"] == "ape,can"
     assert Camera.model_validate_json(fields["camera"]) == Camera(fx=1, fy=2, cx=3, cy=4)
     assert Region.model_validate_json(fields["region"]) == Region(x=1, y=2, w=3, h=4)

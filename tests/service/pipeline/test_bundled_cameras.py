@@ -70,13 +70,22 @@ def pose_through(name: str) -> PoseResult:
     return pose
 
 
-@pytest.mark.parametrize("name", [*CAMERAS, "k1 -0.2"])
-def test_the_render_through_another_camera_gives_the_native_cameras_pose(name: str) -> None:
+def add_mm(pose: PoseResult) -> float:
+    """AD{D} of ``pose`` against the render's ground truth, over the model's box corners (mm)."""
     _, _, R_gt, t_gt = truth()
-    pose, native = pose_through(name), pose_through("native")
     pts = estimator().meta.corners_3d()
-    add = np.linalg.norm((pts @ pose.R_m2c.T + pose.t_m2c) - (pts @ R_gt.T + t_gt), axis=1).mean()
-    assert add < 0.1 * estimator().meta.diameter_mm
+    return float(np.linalg.norm((pts @ pose.R_m2c.T + pose.t_m2c) - (pts @ R_gt.T + t_gt), axis=1).mean())
+
+
+def test_the_native_cameras_pose_is_right() -> None:
+    assert add_mm(pose_through("native")) < 0.1 * estimator().meta.diameter_mm
+
+
+@pytest.mark.parametrize("name", [*[c for c in CAMERAS if c != "native"], "k1 -0.2"])
+def test_the_render_through_another_camera_gives_the_native_cameras_pose(name: str) -> None:
+    _, _, R_gt, _ = truth()
+    pose, native = pose_through(name), pose_through("native")
+    assert add_mm(pose) < 0.1 * estimator().meta.diameter_mm
     assert np.linalg.norm(pose.t_m2c) == pytest.approx(np.linalg.norm(native.t_m2c), rel=0.02)
     assert rotation_angle_deg(pose.R_m2c, R_gt) < rotation_angle_deg(native.R_m2c, R_gt) + 2.0
 
